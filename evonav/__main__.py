@@ -1,0 +1,3 @@
+from evonav.cli import main
+
+raise SystemExit(main())
