@@ -1,0 +1,65 @@
+"""Write the thin stage notebooks in notebooks/ from one spec (run after editing this file).
+
+Each notebook: a title, a ``parameters``-tagged cell (params_path, outdir), one cell that calls the
+stage's library entry point ``evonav.stages.<name>.run(params, outdir)``, then cells showing the
+artifact. The library never depends on the notebooks; ``evonav stage <name>`` runs the same code.
+
+    python scripts/make_notebooks.py
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SPECS: dict[str, dict] = {
+    "system": {
+        "title": "System and software stack",
+        "text": "Records the host, CPU, memory, accelerator and package versions every other "
+                "artifact of this pipeline was made with (`system.json`).",
+        "show": [
+            "import pandas as pd\n"
+            "pd.Series({k: v for k, v in result['packages'].items()}, name='version').to_frame()",
+            "{k: result[k] for k in ('cpu_model', 'mem_total_gib', 'affinity_cpus', 'torch')}",
+        ],
+    },
+}
+
+
+def build(name: str, spec: dict) -> nbformat.NotebookNode:
+    nb = new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.metadata["language_info"] = {"name": "python"}
+    cells = [
+        new_markdown_cell(f"# {spec['title']}\n\n{spec['text']}\n\n"
+                          f"Run by DVC through papermill (stage `{name}`), or by hand in JupyterLab. "
+                          f"The same work runs without Jupyter as `evonav stage {name}`."),
+        new_code_cell(f'params_path = "params.yaml"\noutdir = "out/{name}"'),
+        new_code_cell(
+            "from evonav.params import load_params\n"
+            f"from evonav.stages import {name} as stage\n\n"
+            "params = load_params(params_path)\n"
+            "result = stage.run(params, outdir)"
+        ),
+    ]
+    cells[1].metadata["tags"] = ["parameters"]
+    cells += [new_code_cell(src) for src in spec.get("show", [])]
+    for i, cell in enumerate(cells):  # stable ids: regenerating an unchanged spec changes no byte
+        cell.id = f"{name}-{i}"
+    nb.cells = cells
+    return nb
+
+
+def main() -> None:
+    for name, spec in SPECS.items():
+        path = ROOT / "notebooks" / f"{name}.ipynb"
+        nbformat.write(build(name, spec), path)
+        print(f"wrote {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()

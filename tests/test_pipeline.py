@@ -1,0 +1,91 @@
+"""`dvc repro` on the smoke preset in a temporary copy of the repository (the real pipeline)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytestmark = pytest.mark.pipeline
+
+
+def _run(cmd: list[str], cwd: Path, env: dict, timeout: int = 900) -> subprocess.CompletedProcess:
+    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    return r
+
+
+@pytest.fixture(scope="module")
+def smoke_repo(tmp_path_factory, repo_root: Path):
+    """A git repo holding the project's files (tracked + untracked-not-ignored), preset smoke, after `dvc repro`."""
+    dst = tmp_path_factory.mktemp("pipeline") / "repo"
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=repo_root,
+                           capture_output=True, text=True, check=True).stdout.split("\0")
+    for f in filter(None, files):
+        src = repo_root / f
+        if src.is_file():
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / f)
+    env = dict(os.environ)
+    bindir = str(Path(sys.executable).parent)
+    env.update(PATH=bindir + os.pathsep + env.get("PATH", ""), DVC_NO_ANALYTICS="1", EVONAV_ROOT=str(dst),
+               GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t", GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
+    _run(["git", "init", "-q"], dst, env)
+    _run([sys.executable, "-m", "evonav", "preset", "smoke"], dst, env)
+    _run(["git", "add", "-A"], dst, env)
+    _run(["git", "commit", "-qm", "smoke"], dst, env)
+    _run(["dvc", "repro"], dst, env, timeout=1500)
+    return dst, env
+
+
+def _stages(repo: Path) -> dict:
+    return yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+
+
+def test_every_stage_ran_and_wrote_run_json(smoke_repo):
+    repo, _ = smoke_repo
+    for name, st in _stages(repo).items():
+        for out in st.get("outs", []):
+            out = out if isinstance(out, str) else next(iter(out))
+            assert (repo / out).exists(), f"stage {name}: missing out {out}"
+        rec = json.loads((repo / "out" / name / "run.json").read_text())
+        assert rec["status"] == "ok" and rec["preset"] == "smoke", name
+        assert rec["params"]["preset"] == "smoke"
+        nb = repo / "out" / name / f"{name}.ipynb"
+        assert nb.exists(), f"stage {name}: executed notebook missing"
+
+
+def test_up_to_date_after_repro(smoke_repo):
+    repo, env = smoke_repo
+    r = _run(["dvc", "status"], repo, env)
+    assert "up to date" in r.stdout, r.stdout
+
+
+def test_param_change_reruns_only_dependents(smoke_repo):
+    repo, env = smoke_repo
+    stages = _stages(repo)
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    # pick a scalar param that some stage depends on and the 'system' stage does not
+    deps = {n: [p for p in st.get("params", []) if isinstance(p, str)] for n, st in stages.items()}
+    candidates = [(n, p) for n, ps in deps.items() for p in ps if n != "system" and "." in p]
+    if not candidates:
+        pytest.skip("only the system stage exists so far")
+    stage, key = candidates[0]
+    g, k = key.split(".", 1)
+    p2 = dict(params)
+    v = p2[g][k]
+    p2[g] = dict(p2[g], **{k: (v + 1) if isinstance(v, (int, float)) and not isinstance(v, bool) else v})
+    (repo / "params.yaml").write_text(yaml.safe_dump(p2, sort_keys=False))
+    try:
+        st = _run(["dvc", "status"], repo, env).stdout
+        assert stage in st and "system" not in st.split("changed")[0].split(":")[0], st
+        diff = _run(["dvc", "params", "diff"], repo, env).stdout
+        assert key in diff, diff
+    finally:
+        (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
