@@ -1,0 +1,553 @@
+"""Train a policy on the batched simulator with a reward: a built-in one (CrowdNav++'s) or an
+LLM candidate run through the reward sandbox.
+
+``train_candidate`` runs in the calling process (use :mod:`evonav.rl.workers` for a separate,
+limited worker process). A candidate that fails during training (any ``CandidateError`` raised by
+the reward hook) ends the run with ``TrainResult.failure`` set; nothing is raised, the run folder
+still holds ``train_result.json`` and the curve so far.
+
+Run folder layout (``outdir``)::
+
+    model.zip            the trained SB3 model (absent on failure)
+    train_result.json    :class:`TrainResult` as JSON
+    curve.csv            the learning curve (one row per logging point)
+    sb3/                 SB3 logger output (csv: progress.csv, tensorboard: events.*)
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+import traceback
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Callable, Literal, Mapping, Sequence
+
+import numpy as np
+
+from evonav.rl.policies import PolicyConfig, get_policy_config, policy_spec, wrap_env_for_policy
+
+# ------------------------------------------------------------------------------------ rewards
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """Which reward the env uses during training.
+
+    Attributes:
+        kind: "builtin" (a reward the simulator ships, e.g. CrowdNav++'s) or "candidate" (code
+            defining ``compute_reward(inst, traj)``, run through the sandbox).
+        name: builtin reward name, or a label for the candidate (recorded in results).
+        source: candidate source code (kind "candidate"; or give ``path``).
+        path: file holding the candidate source.
+        limits: sandbox limits (dict of the reward runtime's limit fields); None = its defaults.
+    """
+
+    kind: Literal["builtin", "candidate"] = "builtin"
+    name: str = "crowdnav"
+    source: str | None = None
+    path: str | None = None
+    limits: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("builtin", "candidate"):
+            raise ValueError(f"RewardSpec.kind must be 'builtin' or 'candidate', got {self.kind!r}")
+        if self.kind == "candidate" and not (self.source or self.path):
+            raise ValueError("a candidate RewardSpec needs 'source' or 'path'")
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError("RewardSpec.name must be a non-empty string")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["limits"] = dict(self.limits) if self.limits is not None else None
+        return d
+
+    def candidate_source(self) -> str:
+        """The candidate's code (reads ``path`` if no ``source``)."""
+        if self.source:
+            return self.source
+        if not self.path:
+            raise ValueError("RewardSpec has no source or path")
+        return Path(self.path).read_text()
+
+
+def as_reward_spec(spec: RewardSpec | str | Mapping[str, Any]) -> RewardSpec:
+    """Accept a RewardSpec, a dict of its fields, or a string: ``"builtin:<name>"`` / a builtin
+    name, or ``"file:<path>"`` for a candidate file."""
+    if isinstance(spec, RewardSpec):
+        return spec
+    if isinstance(spec, str):
+        if spec.startswith("file:"):
+            p = spec[5:]
+            return RewardSpec(kind="candidate", name=Path(p).stem, path=p)
+        name = spec[8:] if spec.startswith("builtin:") else spec
+        return RewardSpec(kind="builtin", name=name)
+    if isinstance(spec, Mapping):
+        known = {f.name for f in fields(RewardSpec)}
+        bad = set(spec) - known
+        if bad:
+            raise ValueError(f"unknown RewardSpec keys: {sorted(bad)}")
+        return RewardSpec(**dict(spec))
+    raise TypeError(f"reward spec must be RewardSpec, str or dict, got {type(spec).__name__}")
+
+
+def candidate_error_types() -> tuple[type[BaseException], ...]:
+    """The reward runtime's ``CandidateError`` (empty tuple if that module is not available)."""
+    try:
+        from evonav.rewards.errors import CandidateError
+    except ImportError:  # pragma: no cover - the reward runtime is part of the package
+        return ()
+    return (CandidateError,)
+
+
+def build_reward(spec: RewardSpec) -> Any:
+    """What the env's ``reward=`` argument takes: the builtin name, or a ``GuardedReward``."""
+    if spec.kind == "builtin":
+        return spec.name
+    from evonav.rewards.loader import load_candidate
+    from evonav.rewards.sandbox import GuardedReward
+
+    cand = load_candidate(spec.candidate_source())
+    if spec.limits is None:
+        return GuardedReward(cand)
+    return GuardedReward(cand, _limits_obj(spec.limits))
+
+
+def _limits_obj(limits: Mapping[str, Any] | Any) -> Any:
+    """Turn a dict into the sandbox's limits object (passes objects through)."""
+    if not isinstance(limits, Mapping):
+        return limits
+    from evonav.rewards import sandbox
+
+    cls = getattr(sandbox, "SandboxLimits", None) or getattr(sandbox, "Limits", None)
+    return cls(**dict(limits)) if cls is not None else dict(limits)
+
+
+# --------------------------------------------------------------------------------- algorithms
+
+
+@dataclass(frozen=True)
+class AlgoConfig:
+    """RL algorithm hyper-parameters (SB3 names). ``batch_size = num_envs * n_steps / n_minibatches``.
+
+    Attributes:
+        algo: "ppo" or "a2c" (PPO with a "gru" policy runs sb3-contrib RecurrentPPO).
+        num_envs: parallel envs of the batched simulator (CrowdNav++: 16 processes).
+        n_steps: rollout length per env per update (CrowdNav++: 30).
+        n_epochs, n_minibatches: PPO epochs and minibatches per update (CrowdNav++: 5, 2).
+        learning_rate: Adam (PPO; eps 1e-5, SB3's default) or RMSprop (A2C) step size.
+        gamma, gae_lambda: discount and GAE lambda.
+        clip_range: PPO ratio clip; clip_range_vf: value clip (None = off).
+        ent_coef, vf_coef, max_grad_norm: loss weights and gradient clipping.
+        normalize_advantage: per-minibatch advantage normalisation.
+    """
+
+    algo: Literal["ppo", "a2c"] = "ppo"
+    num_envs: int = 16
+    n_steps: int = 30
+    n_epochs: int = 5
+    n_minibatches: int = 2
+    learning_rate: float = 4e-5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    clip_range_vf: float | None = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantage: bool = True
+
+    def __post_init__(self) -> None:
+        if self.algo not in ("ppo", "a2c"):
+            raise ValueError(f"AlgoConfig.algo must be 'ppo' or 'a2c', got {self.algo!r}")
+        for n in ("num_envs", "n_steps", "n_epochs", "n_minibatches"):
+            if int(getattr(self, n)) < 1:
+                raise ValueError(f"AlgoConfig.{n} must be >= 1")
+        if (self.algo == "ppo" and (self.num_envs * self.n_steps) % self.n_minibatches):
+            raise ValueError("num_envs * n_steps must be divisible by n_minibatches")
+        if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
+            raise ValueError("learning_rate must be a positive finite number")
+
+    @property
+    def rollout_steps(self) -> int:
+        """Env steps per update (num_envs * n_steps)."""
+        return self.num_envs * self.n_steps
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+#: Named hyper-parameter sets. "ppo_paper" = CrowdNav++ arguments.py; "ppo_laptop" trades sample
+#: efficiency for wall time on 2 cores (larger lr, longer rollouts, fewer epochs); "a2c_proxy" =
+#: SB3's A2C defaults (RMSprop lr 7e-4, n_steps 5) on 8 envs.
+ALGO_PRESETS: dict[str, AlgoConfig] = {
+    "ppo_paper": AlgoConfig(),
+    "ppo_laptop": AlgoConfig(num_envs=16, n_steps=64, n_epochs=4, n_minibatches=4,
+                             learning_rate=3e-4, clip_range_vf=None),
+    "a2c_proxy": AlgoConfig(algo="a2c", num_envs=8, n_steps=5, n_epochs=1, n_minibatches=1,
+                            learning_rate=7e-4, gae_lambda=1.0, clip_range_vf=None),
+}
+
+
+def get_algo_config(cfg: str | AlgoConfig | Mapping[str, Any]) -> AlgoConfig:
+    """Resolve a preset name, a dict of fields (optionally with ``preset`` as the base) or a config."""
+    if isinstance(cfg, AlgoConfig):
+        return cfg
+    if isinstance(cfg, str):
+        if cfg not in ALGO_PRESETS:
+            raise ValueError(f"unknown algo preset {cfg!r}; choose from {sorted(ALGO_PRESETS)}")
+        return ALGO_PRESETS[cfg]
+    if isinstance(cfg, Mapping):
+        d = dict(cfg)
+        base = get_algo_config(d.pop("preset")) if "preset" in d else AlgoConfig()
+        known = {f.name for f in fields(AlgoConfig)}
+        bad = set(d) - known
+        if bad:
+            raise ValueError(f"unknown AlgoConfig keys: {sorted(bad)}")
+        return replace(base, **d)
+    raise TypeError(f"algo config must be a preset name, dict or AlgoConfig, got {type(cfg)}")
+
+
+def build_model(algo: AlgoConfig, policy: PolicyConfig, env: Any, *, seed: int,
+                device: str = "cpu") -> Any:
+    """Construct the SB3 / sb3-contrib model for ``env`` (already wrapped for the policy)."""
+    if algo.algo != policy.algo:
+        raise ValueError(f"algo config is {algo.algo!r} but policy {policy.name!r} is for "
+                         f"{policy.algo!r}")
+    pol, kw = policy_spec(policy)
+    common = dict(learning_rate=algo.learning_rate, n_steps=algo.n_steps, gamma=algo.gamma,
+                  gae_lambda=algo.gae_lambda, ent_coef=algo.ent_coef, vf_coef=algo.vf_coef,
+                  max_grad_norm=algo.max_grad_norm, policy_kwargs=kw, seed=seed, device=device,
+                  verbose=0)
+    if algo.algo == "a2c":
+        from stable_baselines3 import A2C
+
+        return A2C(pol, env, normalize_advantage=algo.normalize_advantage, **common)
+    ppo_kw = dict(batch_size=algo.rollout_steps // algo.n_minibatches, n_epochs=algo.n_epochs,
+                  clip_range=algo.clip_range, clip_range_vf=algo.clip_range_vf,
+                  normalize_advantage=algo.normalize_advantage)
+    if policy.recurrence == "gru":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO(pol, env, **common, **ppo_kw)
+    from stable_baselines3 import PPO
+
+    return PPO(pol, env, **common, **ppo_kw)
+
+
+def load_model(path: str | os.PathLike, policy: PolicyConfig | str, device: str = "cpu") -> Any:
+    """Load a model saved by :func:`train_candidate` (class chosen from the policy config)."""
+    policy = get_policy_config(policy)
+    if policy.algo == "a2c":
+        from stable_baselines3 import A2C as cls
+    elif policy.recurrence == "gru":
+        from sb3_contrib import RecurrentPPO as cls
+    else:
+        from stable_baselines3 import PPO as cls
+    return cls.load(str(path), device=device)
+
+
+# ------------------------------------------------------------------------------------- result
+
+
+@dataclass
+class TrainResult:
+    """Outcome and cost of one training.
+
+    Attributes:
+        ok: False when the training ended with a failure.
+        reward: reward label; reward_kind: "builtin" / "candidate".
+        algo, policy: algorithm and policy preset names.
+        seed: training seed.
+        env_steps: env-steps actually taken (all envs together).
+        wall_s, cpu_s: wall-clock and process CPU seconds (all threads) of the training.
+        device: torch device used.
+        model_path: saved model (None on failure or when not saved).
+        outdir: run folder.
+        curve: learning curve rows (see :data:`CURVE_COLUMNS`).
+        failure: ``{"kind", "message", "env_steps"}`` when ok is False.
+    """
+
+    ok: bool
+    reward: str
+    reward_kind: str
+    algo: str
+    policy: str
+    seed: int
+    env_steps: int = 0
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    device: str = "cpu"
+    model_path: str | None = None
+    outdir: str | None = None
+    curve: list[dict[str, float]] = field(default_factory=list)
+    failure: dict[str, Any] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.env_steps / self.wall_s if self.wall_s > 0 else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TrainResult":
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+    @classmethod
+    def failed(cls, kind: str, message: str, *, reward: str = "?", reward_kind: str = "?",
+               algo: str = "?", policy: str = "?", seed: int = -1, **kw: Any) -> "TrainResult":
+        """A result that records a failure before or outside training (e.g. a crashed worker)."""
+        return cls(ok=False, reward=reward, reward_kind=reward_kind, algo=algo, policy=policy,
+                   seed=seed, failure={"kind": kind, "message": message, "env_steps": 0}, **kw)
+
+
+#: Columns of the learning curve table.
+CURVE_COLUMNS = ("env_steps", "wall_s", "episodes", "ep_rew_mean", "ep_len_mean", "SR", "CR", "TR")
+
+
+def _curve_callback(n_rows: int, total: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CurveCallback(BaseCallback):
+        """Records finished episodes; emits one curve row every ``interval`` env-steps."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.rows: list[dict[str, float]] = []
+            self.interval = max(1, total // max(1, n_rows))
+            self._next = self.interval
+            self._eps: list[tuple[float, float, str]] = []
+            self._t0 = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", ()):
+                ep = info.get("episode")
+                if ep is not None:
+                    self._eps.append((float(ep["r"]), float(ep["l"]), _outcome(info)))
+            if self.num_timesteps >= self._next:
+                self.flush()
+                while self._next <= self.num_timesteps:
+                    self._next += self.interval
+            return True
+
+        def flush(self) -> None:
+            eps = self._eps
+            row = {"env_steps": float(self.num_timesteps),
+                   "wall_s": round(time.perf_counter() - self._t0, 3),
+                   "episodes": float(len(eps))}
+            if eps:
+                r, l, o = zip(*eps)
+                row.update(ep_rew_mean=float(np.mean(r)), ep_len_mean=float(np.mean(l)),
+                           SR=o.count("success") / len(o), CR=o.count("collision") / len(o),
+                           TR=o.count("timeout") / len(o))
+            else:
+                row.update(ep_rew_mean=float("nan"), ep_len_mean=float("nan"), SR=float("nan"),
+                           CR=float("nan"), TR=float("nan"))
+            self.rows.append(row)
+            self._eps = []
+
+    return CurveCallback()
+
+
+def _outcome(info: Mapping[str, Any]) -> str:
+    """The episode outcome from the env's final info ("success"/"collision"/"timeout"/"")."""
+    for key in ("outcome", "event", "status"):
+        v = info.get(key)
+        if isinstance(v, str):
+            v = v.lower()
+            if v in ("success", "reachgoal", "reach_goal", "goal"):
+                return "success"
+            if v.startswith("collision"):
+                return "collision"
+            if v in ("timeout", "time_out"):
+                return "timeout"
+    return ""
+
+
+def write_curve_csv(path: str | os.PathLike, rows: Sequence[Mapping[str, float]]) -> None:
+    """Write curve rows as CSV (columns :data:`CURVE_COLUMNS`)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(CURVE_COLUMNS), extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+    os.replace(tmp, path)
+
+
+# -------------------------------------------------------------------------------------- envs
+
+#: ``env_factory(sim_cfg, num_envs, reward, seed) -> VecEnv``.
+EnvFactory = Callable[[Any, int, Any, int], Any]
+
+
+def default_env_factory(sim_cfg: Any, num_envs: int, reward: Any, seed: int) -> Any:
+    """The batched simulator ``CrowdNavVecEnv`` with ``reward`` (builtin name or hook)."""
+    from evonav.sim.env import CrowdNavVecEnv
+
+    return CrowdNavVecEnv(num_envs, sim_cfg, reward=reward, seed=seed)
+
+
+def resolve_sim_config(sim_cfg: Any) -> Any:
+    """``None`` -> default ``SimConfig``; dict -> ``SimConfig(**d)``; else passed through."""
+    if sim_cfg is None or isinstance(sim_cfg, Mapping):
+        from evonav.sim.config import SimConfig
+
+        return SimConfig(**dict(sim_cfg or {}))
+    return sim_cfg
+
+
+def training_env_seed(seed: int) -> int:
+    """Scenario seed base of training run ``seed``: inside the training block of the seed
+    manifest, 1,000,000 apart per training seed so runs never share scenarios."""
+    from evonav.sim.manifest import train_seed
+
+    if seed < 0:
+        raise ValueError(f"training seed must be >= 0, got {seed}")
+    return train_seed(int(seed) * 1_000_000)
+
+
+def resolve_device(device: str) -> str:
+    """"auto" -> "cuda" when CUDA is present, else "cpu"."""
+    if device == "auto":
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device
+
+
+# ------------------------------------------------------------------------------------ training
+
+
+def train_candidate(
+    reward_spec: RewardSpec | str | Mapping[str, Any],
+    algo: str | AlgoConfig | Mapping[str, Any],
+    policy_cfg: str | PolicyConfig | Mapping[str, Any],
+    sim_cfg: Any,
+    steps: int,
+    seed: int,
+    outdir: str | os.PathLike,
+    *,
+    torch_threads: int | None = 1,
+    log_formats: Sequence[str] = ("csv",),
+    device: str = "cpu",
+    env_factory: EnvFactory | None = None,
+    save_model: bool = True,
+    curve_rows: int = 100,
+) -> TrainResult:
+    """Train a fresh policy for ``steps`` env-steps with the reward ``reward_spec``.
+
+    :param reward_spec: builtin reward or candidate (see :class:`RewardSpec`, :func:`as_reward_spec`).
+    :param algo: :class:`AlgoConfig` or a preset name from :data:`ALGO_PRESETS`.
+    :param policy_cfg: :class:`PolicyConfig` or a preset name from ``POLICY_PRESETS``.
+    :param sim_cfg: the simulator's ``SimConfig`` (or a dict of its fields, or None for defaults).
+    :param steps: total env-steps (all envs together); SB3 rounds up to whole rollouts.
+    :param seed: training seed (torch, numpy, SB3, and the training scenarios).
+    :param outdir: run folder (created).
+    :param torch_threads: ``torch.set_num_threads`` (None = leave as is).
+    :param log_formats: SB3 logger formats into ``outdir/sb3`` ("csv", "tensorboard", "log",
+        "json"); empty = no SB3 files.
+    :param device: "cpu", "cuda" or "auto".
+    :param env_factory: builds the VecEnv (tests pass a fake); default :func:`default_env_factory`.
+    :param save_model: write ``outdir/model.zip``.
+    :param curve_rows: about how many rows the learning curve gets.
+    :return: :class:`TrainResult`; a failing candidate gives ``ok=False`` and its ``failure``.
+    :raises ValueError: on bad configuration (before any training starts).
+    """
+    import torch
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    spec = as_reward_spec(reward_spec)
+    acfg = get_algo_config(algo)
+    pcfg = get_policy_config(policy_cfg)
+    if acfg.algo != pcfg.algo:
+        raise ValueError(f"algo {acfg.algo!r} does not match policy {pcfg.name!r} ({pcfg.algo!r})")
+    steps = int(steps)
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    bad_fmt = set(log_formats) - {"csv", "tensorboard", "log", "json", "stdout"}
+    if bad_fmt:
+        raise ValueError(f"unknown SB3 log formats {sorted(bad_fmt)}")
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    device = resolve_device(device)
+    if torch_threads is not None:
+        torch.set_num_threads(int(torch_threads))
+    set_random_seed(int(seed))
+    sim = resolve_sim_config(sim_cfg) if env_factory is None else sim_cfg
+    factory = env_factory or default_env_factory
+
+    result = TrainResult(ok=True, reward=spec.name, reward_kind=spec.kind, algo=acfg.algo,
+                         policy=pcfg.name, seed=int(seed), device=device, outdir=str(outdir),
+                         extra={"algo_config": acfg.to_dict(), "policy_config": pcfg.to_dict(),
+                                "steps_requested": steps})
+    cand_errors = candidate_error_types()
+    t0, c0 = time.perf_counter(), time.process_time()
+    model = None
+    cb = _curve_callback(curve_rows, steps)
+    env = None
+    try:
+        try:
+            reward = build_reward(spec)
+            env = factory(sim, acfg.num_envs, reward, training_env_seed(int(seed)))
+        except cand_errors as e:  # e.g. the candidate does not load / compile
+            _set_failure(result, e, 0)
+        else:
+            env = wrap_env_for_policy(VecMonitor(env), pcfg)
+            model = build_model(acfg, pcfg, env, seed=int(seed), device=device)
+            model.set_logger(configure(str(outdir / "sb3"), list(log_formats)))
+            try:
+                model.learn(total_timesteps=steps, callback=cb, progress_bar=False)
+            except cand_errors as e:
+                _set_failure(result, e, int(model.num_timesteps))
+            result.env_steps = int(model.num_timesteps)
+    finally:
+        result.wall_s = round(time.perf_counter() - t0, 3)
+        result.cpu_s = round(time.process_time() - c0, 3)
+        if env is not None:
+            try:
+                env.close()
+            except Exception:  # pragma: no cover - closing must not hide the real outcome
+                pass
+    if model is not None:
+        if cb._eps or not cb.rows:
+            cb.flush()
+        result.curve = cb.rows
+        if result.ok and save_model:
+            path = outdir / "model.zip"
+            model.save(str(path))
+            result.model_path = str(path)
+        if model.logger is not None:
+            model.logger.close()
+    write_curve_csv(outdir / "curve.csv", result.curve)
+    from evonav.runrecord import write_json
+
+    write_json(outdir / "train_result.json", result.to_dict())
+    return result
+
+
+def _set_failure(result: TrainResult, err: BaseException, env_steps: int) -> None:
+    result.ok = False
+    result.failure = {
+        "kind": str(getattr(err, "kind", type(err).__name__)),
+        "message": str(getattr(err, "message", None) or err),
+        "env_steps": int(env_steps),
+        "detail": str(getattr(err, "detail", "")
+                      or "".join(traceback.format_exception_only(type(err), err)).strip()),
+    }
+
+
+__all__ = [
+    "RewardSpec", "as_reward_spec", "build_reward", "candidate_error_types", "AlgoConfig",
+    "ALGO_PRESETS", "get_algo_config", "build_model", "load_model", "TrainResult",
+    "CURVE_COLUMNS", "train_candidate", "default_env_factory", "resolve_sim_config",
+    "training_env_seed", "resolve_device", "write_curve_csv",
+]
