@@ -149,3 +149,29 @@ class FakeCrowdVecEnv(VecEnv):
         if isinstance(indices, int):
             return [indices]
         return list(indices)
+
+
+def fake_env_factory(sim_cfg: Any, num_envs: int, reward: Any, seed: int) -> FakeCrowdVecEnv:
+    """Picklable env factory for worker tests. The builtin reward name picks a behaviour:
+    "crowdnav" normal; "crash" kills the worker; "hang" sleeps; "fail" raises a CandidateError
+    from the reward after 50 calls."""
+    import os
+    import signal
+    import time
+
+    if reward == "crash":
+        os.kill(os.getpid(), signal.SIGKILL)
+    if reward == "hang":
+        time.sleep(120)
+    reward_fn = None
+    if reward == "fail":
+        from evonav.rewards.errors import CandidateError
+
+        calls = {"n": 0}
+
+        def reward_fn(state: dict) -> float:
+            calls["n"] += 1
+            if calls["n"] > 50:
+                raise CandidateError("non_finite", "returned nan at step 13")
+            return 0.0
+    return FakeCrowdVecEnv(num_envs=num_envs, seed=seed % 10_000, horizon=20, reward_fn=reward_fn)

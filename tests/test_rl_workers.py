@@ -1,0 +1,82 @@
+"""Parallel training executor: per-task results, failures, crash isolation, checkpoints, Ray."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from evonav.rl.workers import TrainTask, load_checkpoint, ray_available, run_trainings
+from tests.rl_fakes import fake_env_factory
+
+ALGO = {"preset": "a2c_proxy", "num_envs": 2}
+
+
+def _task(tid: str, reward: str, tmp_path, steps: int = 200) -> TrainTask:
+    return TrainTask(task_id=tid, reward=reward, algo=ALGO, policy="proxy_a2c", sim=None,
+                     steps=steps, seed=0, outdir=str(tmp_path / tid),
+                     options={"log_formats": [], "save_model": True})
+
+
+def test_pool_returns_per_task_results_and_resumes(tmp_path) -> None:
+    tasks = [_task("ok_a", "crowdnav", tmp_path), _task("fails", "fail", tmp_path, steps=2000),
+             _task("crash", "crash", tmp_path), _task("hang", "hang", tmp_path)]
+    seen = []
+    t0 = time.perf_counter()
+    out = run_trainings(tasks, max_workers=2, checkpoint_dir=tmp_path / "ckpt",
+                        env_factory=fake_env_factory, timeout_s=12,
+                        on_result=lambda t, r: seen.append(t.task_id))
+    assert list(out) == ["ok_a", "fails", "crash", "hang"]
+    assert sorted(seen) == sorted(out)
+    ok = out["ok_a"]
+    assert ok.ok and ok.env_steps >= 200 and ok.model_path and ok.extra["worker_pid"] > 0
+    assert out["fails"].failure["kind"] == "non_finite"
+    assert out["crash"].failure["kind"] == "crash" and "SIGKILL" in out["crash"].failure["message"]
+    assert out["hang"].failure["kind"] == "timeout"
+    for t in tasks:  # every finished task has its checkpoint
+        assert load_checkpoint(tmp_path / "ckpt", t) is not None
+    first = time.perf_counter() - t0
+
+    # a killed stage restarted: everything is skipped, results identical
+    t1 = time.perf_counter()
+    again = run_trainings(tasks, max_workers=2, checkpoint_dir=tmp_path / "ckpt",
+                          env_factory=fake_env_factory, timeout_s=20)
+    assert all(r.extra.get("from_checkpoint") for r in again.values())
+    assert again["ok_a"].env_steps == ok.env_steps
+    assert time.perf_counter() - t1 < first / 4
+
+    # a changed task does not reuse the old checkpoint
+    changed = _task("ok_a", "crowdnav", tmp_path, steps=100)
+    assert load_checkpoint(tmp_path / "ckpt", changed) is None
+
+
+def test_corrupt_checkpoint_is_ignored(tmp_path) -> None:
+    t = _task("x", "crowdnav", tmp_path)
+    (tmp_path / "ckpt").mkdir()
+    (tmp_path / "ckpt" / "x.json").write_text("{not json")
+    assert load_checkpoint(tmp_path / "ckpt", t) is None
+    (tmp_path / "ckpt" / "x.json").write_text(json.dumps({"fingerprint": t.fingerprint()}))
+    assert load_checkpoint(tmp_path / "ckpt", t) is None
+
+
+def test_bad_tasks_are_rejected(tmp_path) -> None:
+    with pytest.raises(ValueError, match="file-name safe"):
+        _task("../evil", "crowdnav", tmp_path)
+    with pytest.raises(ValueError, match="unknown keys"):
+        TrainTask("a", "crowdnav", "a2c_proxy", "proxy_a2c", None, 10, 0, str(tmp_path),
+                  options={"torch_threads": 4})
+    t = _task("a", "crowdnav", tmp_path)
+    with pytest.raises(ValueError, match="duplicate"):
+        run_trainings([t, t])
+    with pytest.raises(ValueError, match="start_method"):
+        run_trainings([t], start_method="fork")
+
+
+@pytest.mark.ray
+@pytest.mark.skipif(not ray_available(), reason="needs the optional ray package")
+def test_ray_backend(tmp_path) -> None:
+    tasks = [_task("r1", "crowdnav", tmp_path), _task("r2", "fail", tmp_path, steps=2000)]
+    out = run_trainings(tasks, backend="ray", checkpoint_dir=tmp_path / "ckpt",
+                        env_factory=fake_env_factory, ray_num_cpus=1, ray_num_gpus=0)
+    assert out["r1"].ok and out["r2"].failure["kind"] == "non_finite"
