@@ -1,0 +1,119 @@
+"""Evaluation runner: run a robot policy over a seed manifest, return the tidy episode table and
+its summary (CrowdNav++ test protocol: test-phase env with ground-truth future predictions on).
+
+    episodes, summary = evaluate_policy(policy, make_manifest("test", 500), SimConfig.preset("random"))
+
+Results are deterministic: each episode depends only on its seed (the simulator guarantees it for
+any batch position and batch size), and the rows come back in manifest order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from evonav.sim.manifest import SeedManifest, check_distinct
+from evonav.sim.metrics import INTRUSION_DIST, episodes_table, summarize
+from evonav.sim.record import EpisodeRecord
+
+
+@dataclass
+class Evaluation:
+    """Everything one evaluation produced.
+
+    Attributes:
+        episodes: tidy per-episode table (:func:`evonav.sim.metrics.episodes_table`), manifest order.
+        summary: :func:`evonav.sim.metrics.summarize` of ``episodes`` (one row per setting/policy/H).
+        records: the EpisodeRecords (only when ``keep_records``; else empty).
+        config: the SimConfig actually used (test phase, truth on).
+    """
+
+    episodes: pd.DataFrame
+    summary: pd.DataFrame
+    records: list[EpisodeRecord] = field(default_factory=list)
+    config: Any = None
+
+
+def eval_phase_config(sim_config: Any) -> Any:
+    """``sim_config`` switched to CrowdNav++'s test phase: ground-truth futures computed every
+    step (``compute_truth=True``, what ITR/SD need) and the danger term of the built-in reward
+    judged on them (``danger_zone="future"``). The robot's own predictor is left unchanged."""
+    return sim_config.replace(compute_truth=True, danger_zone="future")
+
+
+def reset_starts(seeds: Sequence[int], sim_config: Any) -> list[np.ndarray]:
+    """Robot start of the scenario with seed ``s + 1`` for each seed ``s``: where CrowdNav++'s
+    auto-reset puts the robot after the episode (its reset seed is always the episode seed + 1),
+    i.e. the end point of the path-length jump that ``crowdnav_compat`` reproduces."""
+    from evonav.sim.scenarios import episode_rng, sample_robot
+
+    return [sample_robot(episode_rng(int(s) + 1), sim_config)[0] for s in seeds]
+
+
+def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_config: Any, *,
+                      policy_name: str | None = None, batch_size: int = 16,
+                      crowdnav_compat: bool = False, intrusion_dist: float = INTRUSION_DIST,
+                      keep_records: bool = False,
+                      on_record: Callable[[EpisodeRecord], None] | None = None,
+                      run_episodes: Callable[..., list[EpisodeRecord]] | None = None) -> Evaluation:
+    """Run ``policy`` on every seed and compute the metrics.
+
+    Args:
+        policy: a robot policy accepted by :func:`evonav.sim.rollout.run_episodes`.
+        seeds: scenario seeds (a :class:`SeedManifest` or a list); must be distinct unless the
+            manifest allows duplicates (the CrowdNav++ replay list).
+        sim_config: a :class:`evonav.sim.config.SimConfig`; switched to the test phase with
+            :func:`eval_phase_config`.
+        policy_name: written into the ``policy`` column (default: the records' own name, else
+            the policy's class name).
+        batch_size: environments stepped together (does not change results).
+        crowdnav_compat: CrowdNav++'s path length (reset jump) and NT = time limit without
+            successes (see :mod:`evonav.sim.metrics`).
+        intrusion_dist: ITR / SD distance threshold (m, centre to centre).
+        keep_records: return the EpisodeRecords too (memory: ~100 kB per 200-step episode).
+        on_record: called with each record in manifest order (e.g. to render some of them).
+        run_episodes: the rollout function (default :func:`evonav.sim.rollout.run_episodes`).
+
+    Returns:
+        :class:`Evaluation` (episodes table, summary, optional records, config used).
+    """
+    if isinstance(seeds, SeedManifest):
+        seed_list = list(seeds.seeds)
+    else:
+        seed_list = [int(s) for s in seeds]
+        check_distinct(seed_list)
+    if not seed_list:
+        raise ValueError("no seeds to evaluate")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if run_episodes is None:
+        from evonav.sim.rollout import run_episodes
+    cfg = eval_phase_config(sim_config)
+    records = run_episodes(policy, seed_list, cfg, batch_size=batch_size, record=True)
+    if len(records) != len(seed_list):
+        raise RuntimeError(f"rollout returned {len(records)} episodes for {len(seed_list)} seeds")
+    got = [int(r.seed) for r in records]
+    if got != seed_list:
+        raise RuntimeError("rollout returned episodes out of seed order")
+    name = policy_name or records[0].policy or type(policy).__name__
+    for r in records:
+        if policy_name or not r.policy:
+            r.policy = name
+        if on_record is not None:
+            on_record(r)
+    next_starts = reset_starts(seed_list, cfg) if crowdnav_compat else None
+    df = episodes_table(records, intrusion_dist=intrusion_dist, crowdnav_compat=crowdnav_compat,
+                        next_starts=next_starts)
+    summary = summarize(df, crowdnav_compat=crowdnav_compat)
+    return Evaluation(episodes=df, summary=summary, records=records if keep_records else [],
+                      config=cfg)
+
+
+def evaluate_policy(policy: Any, manifest_seeds: SeedManifest | Sequence[int], sim_config: Any,
+                    **kwargs: Any) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """:func:`evaluate_episodes` returning just ``(episodes_df, summary)``."""
+    ev = evaluate_episodes(policy, manifest_seeds, sim_config, **kwargs)
+    return ev.episodes, ev.summary
