@@ -1,0 +1,428 @@
+"""ORCA (optimal reciprocal collision avoidance) for a batch of crowds, in numba.
+
+This is an independent float64 implementation of the agent-agent part of RVO2's
+``Agent::computeNewVelocity``: one ORCA half-plane per neighbour (cut-off circle, left/right leg,
+or the collision case that uses the simulation time step), followed by the incremental 2-D
+linear program (``linearProgram1/2``) and, when that is infeasible, the "least violation" program
+``linearProgram3``. The LP is order dependent, so neighbours are visited in RVO2's order: the
+``max_neighbors`` closest agents with centre distance strictly below ``neighbor_dist``, sorted by
+squared distance (ties by index).
+
+CrowdNav++ semantics (see ``docs/fidelity/sim.md``): every human runs its own ORCA step, seeing the
+other humans with their current velocities; the robot is invisible to humans. Radii passed here are
+the ORCA radii (``r + 0.01 + safety_space``), already padded by the caller. ``seen_radius[b, i, j]``
+is the radius human ``i`` believes human ``j`` has (CrowdNav++ keeps a stale radius after a
+respawn; the world maintains that matrix).
+
+Shapes: B envs, H humans (slots), K prediction steps. Units: metres, seconds, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: RVO2's ``RVO_EPSILON`` (parallel-line test).
+RVO_EPSILON = 1e-5
+
+
+@njit(cache=True, inline="always")
+def _det(ax: float, ay: float, bx: float, by: float) -> float:
+    return ax * by - ay * bx
+
+
+@njit(cache=True)
+def _lp1(px, py, dx, dy, line_no, radius, opt_x, opt_y, direction_opt):
+    """RVO2 ``linearProgram1``: optimise on line ``line_no`` subject to lines ``< line_no``.
+
+    Returns (ok, x, y)."""
+    dot = px[line_no] * dx[line_no] + py[line_no] * dy[line_no]
+    disc = dot * dot + radius * radius - (px[line_no] * px[line_no] + py[line_no] * py[line_no])
+    if disc < 0.0:
+        return False, 0.0, 0.0
+    sq = math.sqrt(disc)
+    t_left = -dot - sq
+    t_right = -dot + sq
+    for i in range(line_no):
+        denom = _det(dx[line_no], dy[line_no], dx[i], dy[i])
+        numer = _det(dx[i], dy[i], px[line_no] - px[i], py[line_no] - py[i])
+        if abs(denom) <= RVO_EPSILON:
+            if numer < 0.0:
+                return False, 0.0, 0.0
+            continue
+        t = numer / denom
+        if denom >= 0.0:
+            t_right = min(t_right, t)
+        else:
+            t_left = max(t_left, t)
+        if t_left > t_right:
+            return False, 0.0, 0.0
+    if direction_opt:
+        if opt_x * dx[line_no] + opt_y * dy[line_no] > 0.0:
+            return True, px[line_no] + t_right * dx[line_no], py[line_no] + t_right * dy[line_no]
+        return True, px[line_no] + t_left * dx[line_no], py[line_no] + t_left * dy[line_no]
+    t = dx[line_no] * (opt_x - px[line_no]) + dy[line_no] * (opt_y - py[line_no])
+    if t < t_left:
+        t = t_left
+    elif t > t_right:
+        t = t_right
+    return True, px[line_no] + t * dx[line_no], py[line_no] + t * dy[line_no]
+
+
+@njit(cache=True)
+def _lp2(px, py, dx, dy, n, radius, opt_x, opt_y, direction_opt):
+    """RVO2 ``linearProgram2``. Returns (index of the first failing line or n, x, y)."""
+    if direction_opt:
+        rx = opt_x * radius
+        ry = opt_y * radius
+    elif opt_x * opt_x + opt_y * opt_y > radius * radius:
+        norm = math.sqrt(opt_x * opt_x + opt_y * opt_y)
+        rx = opt_x / norm * radius
+        ry = opt_y / norm * radius
+    else:
+        rx = opt_x
+        ry = opt_y
+    for i in range(n):
+        if _det(dx[i], dy[i], px[i] - rx, py[i] - ry) > 0.0:
+            ok, nx, ny = _lp1(px, py, dx, dy, i, radius, opt_x, opt_y, direction_opt)
+            if not ok:
+                return i, rx, ry
+            rx = nx
+            ry = ny
+    return n, rx, ry
+
+
+@njit(cache=True)
+def _lp3(px, py, dx, dy, n, begin, radius, rx, ry, qpx, qpy, qdx, qdy):
+    """RVO2 ``linearProgram3`` (no obstacle lines). ``q*`` are scratch arrays of length >= n."""
+    distance = 0.0
+    for i in range(begin, n):
+        if _det(dx[i], dy[i], px[i] - rx, py[i] - ry) > distance:
+            m = 0
+            for j in range(i):
+                determinant = _det(dx[i], dy[i], dx[j], dy[j])
+                if abs(determinant) <= RVO_EPSILON:
+                    if dx[i] * dx[j] + dy[i] * dy[j] > 0.0:
+                        continue
+                    lpx = 0.5 * (px[i] + px[j])
+                    lpy = 0.5 * (py[i] + py[j])
+                else:
+                    s = _det(dx[j], dy[j], px[i] - px[j], py[i] - py[j]) / determinant
+                    lpx = px[i] + s * dx[i]
+                    lpy = py[i] + s * dy[i]
+                ddx = dx[j] - dx[i]
+                ddy = dy[j] - dy[i]
+                nrm = math.sqrt(ddx * ddx + ddy * ddy)
+                qpx[m] = lpx
+                qpy[m] = lpy
+                qdx[m] = ddx / nrm
+                qdy[m] = ddy / nrm
+                m += 1
+            fail, nx, ny = _lp2(qpx, qpy, qdx, qdy, m, radius, -dy[i], dx[i], True)
+            if fail >= m:
+                rx = nx
+                ry = ny
+            distance = _det(dx[i], dy[i], px[i] - rx, py[i] - ry)
+    return rx, ry
+
+
+@njit(cache=True)
+def orca_velocity(
+    sx, sy, svx, svy, s_radius, max_speed, pref_x, pref_y,
+    ox, oy, ovx, ovy, orad, n, time_horizon, dt,
+    px, py, dx, dy, qpx, qpy, qdx, qdy,
+):
+    """New velocity of one agent given its ``n`` neighbours, already in RVO2 order.
+
+    Args: self position/velocity/ORCA radius/max speed/preferred velocity (scalars); neighbour
+    arrays ``ox, oy, ovx, ovy, orad`` of length >= n; ``time_horizon`` (s); ``dt`` simulation
+    step (s, used in the collision case); ``px..qdy`` scratch arrays of length >= n.
+    Returns (vx, vy) in m/s.
+    """
+    inv_tau = 1.0 / time_horizon
+    for k in range(n):
+        rpx = ox[k] - sx
+        rpy = oy[k] - sy
+        rvx = svx - ovx[k]
+        rvy = svy - ovy[k]
+        dist_sq = rpx * rpx + rpy * rpy
+        comb = s_radius + orad[k]
+        comb_sq = comb * comb
+        if dist_sq > comb_sq:
+            wx = rvx - inv_tau * rpx
+            wy = rvy - inv_tau * rpy
+            w_len_sq = wx * wx + wy * wy
+            dot1 = wx * rpx + wy * rpy
+            if dot1 < 0.0 and dot1 * dot1 > comb_sq * w_len_sq:
+                w_len = math.sqrt(w_len_sq)
+                uwx = wx / w_len
+                uwy = wy / w_len
+                ldx = uwy
+                ldy = -uwx
+                ux = (comb * inv_tau - w_len) * uwx
+                uy = (comb * inv_tau - w_len) * uwy
+            else:
+                leg = math.sqrt(dist_sq - comb_sq)
+                if _det(rpx, rpy, wx, wy) > 0.0:
+                    ldx = (rpx * leg - rpy * comb) / dist_sq
+                    ldy = (rpx * comb + rpy * leg) / dist_sq
+                else:
+                    ldx = -(rpx * leg + rpy * comb) / dist_sq
+                    ldy = -(-rpx * comb + rpy * leg) / dist_sq
+                dot2 = rvx * ldx + rvy * ldy
+                ux = dot2 * ldx - rvx
+                uy = dot2 * ldy - rvy
+        else:
+            inv_dt = 1.0 / dt
+            wx = rvx - inv_dt * rpx
+            wy = rvy - inv_dt * rpy
+            w_len = math.sqrt(wx * wx + wy * wy)
+            uwx = wx / w_len
+            uwy = wy / w_len
+            ldx = uwy
+            ldy = -uwx
+            ux = (comb * inv_dt - w_len) * uwx
+            uy = (comb * inv_dt - w_len) * uwy
+        px[k] = svx + 0.5 * ux
+        py[k] = svy + 0.5 * uy
+        dx[k] = ldx
+        dy[k] = ldy
+    fail, rx, ry = _lp2(px, py, dx, dy, n, max_speed, pref_x, pref_y, False)
+    if fail < n:
+        rx, ry = _lp3(px, py, dx, dy, n, fail, max_speed, rx, ry, qpx, qpy, qdx, qdy)
+    return rx, ry
+
+
+@njit(cache=True, inline="always")
+def pref_velocity(px, py, gx, gy):
+    """CrowdNav++'s preferred velocity: unit vector to the goal if farther than 1 m, else the raw
+    goal vector (so the preferred speed is 1 m/s, not v_pref; ORCA caps it at v_pref)."""
+    vx = gx - px
+    vy = gy - py
+    d = math.sqrt(vx * vx + vy * vy)
+    if d > 1.0:
+        return vx / d, vy / d
+    return vx, vy
+
+
+@njit(cache=True)
+def _select_neighbors(pos_b, i, h, range_sq, max_nb, cand_d, cand_j):
+    """Indices of human ``i``'s neighbours in RVO2 order: the ``max_nb`` closest with squared
+    centre distance < ``range_sq``, ascending (stable by index). Returns the count."""
+    n = 0
+    sx = pos_b[i, 0]
+    sy = pos_b[i, 1]
+    for j in range(h):
+        if j == i:
+            continue
+        ddx = pos_b[j, 0] - sx
+        ddy = pos_b[j, 1] - sy
+        d = ddx * ddx + ddy * ddy
+        if d < range_sq:
+            # insertion sort: strictly smaller moves up, so equal distances keep index order
+            k = n
+            while k > 0 and d < cand_d[k - 1]:
+                if k < max_nb:
+                    cand_d[k] = cand_d[k - 1]
+                    cand_j[k] = cand_j[k - 1]
+                k -= 1
+            if k < max_nb:
+                cand_d[k] = d
+                cand_j[k] = j
+                if n < max_nb:
+                    n += 1
+                if n == max_nb:
+                    range_sq = cand_d[n - 1]
+    return n
+
+
+@njit(cache=True)
+def orca_step_batch(pos, vel, self_radius, seen_radius, max_speed, goal, neighbor_dist,
+                    max_neighbors, time_horizon, dt, active, out_vel):
+    """New velocities of all humans of all active envs (one ORCA step, nobody moves).
+
+    Args:
+        pos, vel: (B, H, 2) positions (m) and current velocities (m/s).
+        self_radius: (B, H) each human's own ORCA radius (m).
+        seen_radius: (B, H, H) ``[b, i, j]`` = ORCA radius human i uses for human j (m).
+        max_speed: (B, H) each human's max speed (its v_pref, m/s).
+        goal: (B, H, 2) goals (m).
+        neighbor_dist: (B, H) each human's neighbour range (m, centre to centre).
+        max_neighbors: int, neighbours considered (H - 1 in CrowdNav++).
+        time_horizon, dt: ORCA time horizon and step (s).
+        active: (B,) bool; inactive envs are left untouched in ``out_vel``.
+        out_vel: (B, H, 2) output new velocities (m/s).
+    """
+    b_n, h, _ = pos.shape
+    mn = max(1, min(max_neighbors, h - 1))
+    cand_d = np.empty(mn + 1)
+    cand_j = np.empty(mn + 1, np.int64)
+    ox = np.empty(mn)
+    oy = np.empty(mn)
+    ovx = np.empty(mn)
+    ovy = np.empty(mn)
+    orad = np.empty(mn)
+    px = np.empty(mn)
+    py = np.empty(mn)
+    dx = np.empty(mn)
+    dy = np.empty(mn)
+    qpx = np.empty(mn)
+    qpy = np.empty(mn)
+    qdx = np.empty(mn)
+    qdy = np.empty(mn)
+    for b in range(b_n):
+        if not active[b]:
+            continue
+        pb = pos[b]
+        for i in range(h):
+            nd = neighbor_dist[b, i]
+            n = 0
+            if max_neighbors > 0:
+                n = _select_neighbors(pb, i, h, nd * nd, mn, cand_d, cand_j)
+            for k in range(n):
+                j = cand_j[k]
+                ox[k] = pb[j, 0]
+                oy[k] = pb[j, 1]
+                ovx[k] = vel[b, j, 0]
+                ovy[k] = vel[b, j, 1]
+                orad[k] = seen_radius[b, i, j]
+            prx, pry = pref_velocity(pb[i, 0], pb[i, 1], goal[b, i, 0], goal[b, i, 1])
+            vx, vy = orca_velocity(pb[i, 0], pb[i, 1], vel[b, i, 0], vel[b, i, 1],
+                                   self_radius[b, i], max_speed[b, i], prx, pry,
+                                   ox, oy, ovx, ovy, orad, n, time_horizon, dt,
+                                   px, py, dx, dy, qpx, qpy, qdx, qdy)
+            out_vel[b, i, 0] = vx
+            out_vel[b, i, 1] = vy
+
+
+@njit(cache=True)
+def orca_rollout_batch(pos, vel, self_radius, seen_radius, max_speed, goal, neighbor_dist,
+                       max_neighbors, time_horizon, dt, active, steps, out_pos, out_first_vel):
+    """Roll the crowd forward ``steps`` ORCA steps (goals fixed, robot invisible).
+
+    Args: as :func:`orca_step_batch`; ``steps`` = K.
+    Outputs: ``out_pos`` (B, H, K, 2) positions 1..K steps ahead; ``out_first_vel`` (B, H, 2) the
+    velocities of the first step (equal to what :func:`orca_step_batch` returns for this state).
+    """
+    b_n, h, _ = pos.shape
+    p = pos.copy()
+    v = vel.copy()
+    nv = np.zeros_like(vel)
+    for k in range(steps):
+        orca_step_batch(p, v, self_radius, seen_radius, max_speed, goal, neighbor_dist,
+                        max_neighbors, time_horizon, dt, active, nv)
+        for b in range(b_n):
+            if not active[b]:
+                continue
+            for i in range(h):
+                v[b, i, 0] = nv[b, i, 0]
+                v[b, i, 1] = nv[b, i, 1]
+                p[b, i, 0] += nv[b, i, 0] * dt
+                p[b, i, 1] += nv[b, i, 1] * dt
+                out_pos[b, i, k, 0] = p[b, i, 0]
+                out_pos[b, i, k, 1] = p[b, i, 1]
+                if k == 0:
+                    out_first_vel[b, i, 0] = nv[b, i, 0]
+                    out_first_vel[b, i, 1] = nv[b, i, 1]
+
+
+@njit(cache=True)
+def orca_single(sx, sy, svx, svy, s_radius, max_speed, pref_x, pref_y,
+                opos, ovel, orad, neighbor_dist, max_neighbors, time_horizon, dt):
+    """One agent's ORCA velocity against an arbitrary set of others (used by the robot policy).
+
+    Args: self scalars as in :func:`orca_velocity`; ``opos, ovel`` (M, 2), ``orad`` (M,) ORCA
+    radii; neighbours are the ``max_neighbors`` closest within ``neighbor_dist``.
+    Returns (vx, vy).
+    """
+    m = opos.shape[0]
+    mn = max(1, min(max_neighbors, m))
+    cand_d = np.empty(mn + 1)
+    cand_j = np.empty(mn + 1, np.int64)
+    range_sq = neighbor_dist * neighbor_dist
+    n = 0
+    if max_neighbors > 0:
+        for j in range(m):
+            ddx = opos[j, 0] - sx
+            ddy = opos[j, 1] - sy
+            d = ddx * ddx + ddy * ddy
+            if d < range_sq:
+                k = n
+                while k > 0 and d < cand_d[k - 1]:
+                    if k < mn:
+                        cand_d[k] = cand_d[k - 1]
+                        cand_j[k] = cand_j[k - 1]
+                    k -= 1
+                if k < mn:
+                    cand_d[k] = d
+                    cand_j[k] = j
+                    if n < mn:
+                        n += 1
+                    if n == mn:
+                        range_sq = cand_d[n - 1]
+    ox = np.empty(mn)
+    oy = np.empty(mn)
+    ovx = np.empty(mn)
+    ovy = np.empty(mn)
+    orr = np.empty(mn)
+    for k in range(n):
+        j = cand_j[k]
+        ox[k] = opos[j, 0]
+        oy[k] = opos[j, 1]
+        ovx[k] = ovel[j, 0]
+        ovy[k] = ovel[j, 1]
+        orr[k] = orad[j]
+    px = np.empty(mn)
+    py = np.empty(mn)
+    dx = np.empty(mn)
+    dy = np.empty(mn)
+    qpx = np.empty(mn)
+    qpy = np.empty(mn)
+    qdx = np.empty(mn)
+    qdy = np.empty(mn)
+    return orca_velocity(sx, sy, svx, svy, s_radius, max_speed, pref_x, pref_y,
+                         ox, oy, ovx, ovy, orr, n, time_horizon, dt,
+                         px, py, dx, dy, qpx, qpy, qdx, qdy)
+
+
+def orca_new_velocities(pos: np.ndarray, vel: np.ndarray, radius: np.ndarray,
+                        max_speed: np.ndarray, goal: np.ndarray, neighbor_dist: np.ndarray,
+                        max_neighbors: int, time_horizon: float = 5.0, dt: float = 0.25,
+                        seen_radius: np.ndarray | None = None) -> np.ndarray:
+    """Convenience wrapper of :func:`orca_step_batch` with input checks.
+
+    Args:
+        pos, vel, goal: (B, H, 2) float64 (m, m/s).
+        radius: (B, H) ORCA radii (m) (already padded); ``seen_radius`` (B, H, H) defaults to
+            ``radius`` broadcast (everybody sees everybody's true radius).
+        max_speed, neighbor_dist: (B, H).
+    Returns:
+        (B, H, 2) new velocities (m/s).
+    """
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[2] != 2:
+        raise ValueError(f"pos must have shape (B, H, 2), got {pos.shape}")
+    b, h, _ = pos.shape
+    vel = np.ascontiguousarray(vel, dtype=np.float64)
+    goal = np.ascontiguousarray(goal, dtype=np.float64)
+    radius = np.ascontiguousarray(np.broadcast_to(radius, (b, h)), dtype=np.float64)
+    max_speed = np.ascontiguousarray(np.broadcast_to(max_speed, (b, h)), dtype=np.float64)
+    neighbor_dist = np.ascontiguousarray(np.broadcast_to(neighbor_dist, (b, h)), dtype=np.float64)
+    for name, a in (("vel", vel), ("goal", goal)):
+        if a.shape != pos.shape:
+            raise ValueError(f"{name} must have shape {pos.shape}, got {a.shape}")
+    if seen_radius is None:
+        seen_radius = np.ascontiguousarray(np.broadcast_to(radius[:, None, :], (b, h, h)))
+    else:
+        seen_radius = np.ascontiguousarray(seen_radius, dtype=np.float64)
+        if seen_radius.shape != (b, h, h):
+            raise ValueError(f"seen_radius must have shape {(b, h, h)}, got {seen_radius.shape}")
+    if time_horizon <= 0 or dt <= 0:
+        raise ValueError("time_horizon and dt must be positive")
+    out = np.zeros((b, h, 2))
+    orca_step_batch(pos, vel, radius, seen_radius, max_speed, goal, neighbor_dist,
+                    int(max_neighbors), float(time_horizon), float(dt),
+                    np.ones(b, dtype=np.bool_), out)
+    return out
