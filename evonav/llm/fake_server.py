@@ -12,7 +12,7 @@ Usage::
 
 ``responder(request_json) -> str`` answers every request the script does not cover; the request
 JSON is the decoded body (``messages``, ``n``, ``seed``, ...). ``srv.requests`` lists every decoded
-body received, in order.
+body received, in order; ``srv.max_inflight`` is the largest number of requests handled at once.
 """
 
 from __future__ import annotations
@@ -62,6 +62,8 @@ class FakeChatServer:
         self.model = model
         self.script: deque[Action] = deque()
         self.requests: list[dict[str, Any]] = []
+        self.inflight = 0
+        self.max_inflight = 0
         self._lock = threading.Lock()
         self._httpd: ThreadingHTTPServer | None = None
         self._thread: threading.Thread | None = None
@@ -121,6 +123,15 @@ class FakeChatServer:
                 with server._lock:
                     server.requests.append(req)
                     action = server.script.popleft() if server.script else Action()
+                    server.inflight += 1
+                    server.max_inflight = max(server.max_inflight, server.inflight)
+                try:
+                    self._answer(req, action)
+                finally:
+                    with server._lock:
+                        server.inflight -= 1
+
+            def _answer(self, req: dict[str, Any], action: Action) -> None:
                 if action.delay_s:
                     time.sleep(action.delay_s)
                 if action.status != 200:
