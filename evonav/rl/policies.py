@@ -14,8 +14,8 @@ Structure of :class:`CrowdAttnExtractor` (CrowdNav++ ``selfAttn_merge_srnn``, cr
 
 1. robot embedding ``Linear(9 [or 9k], robot_dim) + ReLU``;
 2. human embedding ``Linear(12, hh_hidden) + ReLU -> Linear(hh_hidden, attn_dim) + ReLU``; then
-   (optional) human-human self-attention: q/k/v ``Linear(attn_dim, attn_dim)`` each, then
-   ``nn.MultiheadAttention(attn_dim, n_heads)`` with a key-padding mask of undetected humans,
+   (optional) human-human self-attention: [q/k/v ``Linear(attn_dim, attn_dim)`` each, only with
+   ``qkv_proj``], ``nn.MultiheadAttention(attn_dim, n_heads)`` with a key-padding mask of undetected humans,
    then ``Linear(attn_dim, spatial_dim) + ReLU``;
 3. robot-human attention, 1 head: ``Linear(robot_dim, rh_dim)`` on the robot,
    ``Linear(spatial_dim, rh_dim)`` on each human; score = dot product * (H / sqrt(rh_dim));
@@ -53,7 +53,13 @@ Algo = Literal["ppo", "a2c"]
 
 @dataclass(frozen=True)
 class ExtractorWidths:
-    """Layer widths of :class:`CrowdAttnExtractor` (see the module docstring for the layout)."""
+    """Layer widths of :class:`CrowdAttnExtractor` (see the module docstring for the layout).
+
+    ``qkv_proj=True`` adds CrowdNav++'s separate q/k/v ``Linear(attn_dim, attn_dim)`` layers in
+    front of ``nn.MultiheadAttention``; MHA's own input projection already is a learned linear
+    map per q/k/v, so two linear maps in a row span the same functions. The default (False) drops
+    the redundant pair: at the paper width it is ~40 % of the extractor's multiply-adds.
+    """
 
     robot_dim: int = 256
     hh_hidden: int = 128
@@ -63,6 +69,7 @@ class ExtractorWidths:
     rh_dim: int = 64
     core_in: int = 64
     hh_attention: bool = True
+    qkv_proj: bool = False
 
     def __post_init__(self) -> None:
         for name in ("robot_dim", "hh_hidden", "attn_dim", "n_heads", "spatial_dim", "rh_dim",
@@ -218,9 +225,10 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
             nn.Linear(w.hh_hidden, w.attn_dim), nn.ReLU(),
         )
         if w.hh_attention:
-            self.q = nn.Linear(w.attn_dim, w.attn_dim)
-            self.k = nn.Linear(w.attn_dim, w.attn_dim)
-            self.v = nn.Linear(w.attn_dim, w.attn_dim)
+            if w.qkv_proj:
+                self.q = nn.Linear(w.attn_dim, w.attn_dim)
+                self.k = nn.Linear(w.attn_dim, w.attn_dim)
+                self.v = nn.Linear(w.attn_dim, w.attn_dim)
             self.mha = nn.MultiheadAttention(w.attn_dim, w.n_heads, batch_first=True)
         self.spatial_linear = nn.Sequential(nn.Linear(w.attn_dim, w.spatial_dim), nn.ReLU())
         self.rh_robot = nn.Linear(w.robot_dim, w.rh_dim)
@@ -247,8 +255,11 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
             # key_padding_mask: True = ignore. If nobody is detected, let the (zeroed) rows
             # attend to each other; the result is discarded below.
             kpm = ~(mask | ~any_vis)
-            hum, _ = self.mha(self.q(hum), self.k(hum), self.v(hum), key_padding_mask=kpm,
-                              need_weights=False)
+            if self.widths.qkv_proj:
+                q, k, v = self.q(hum), self.k(hum), self.v(hum)
+            else:
+                q = k = v = hum
+            hum, _ = self.mha(q, k, v, key_padding_mask=kpm, need_weights=False)
         spatial = self.spatial_linear(hum)                         # (B, H, spatial_dim)
         qr = self.rh_robot(robot)                                  # (B, rh)
         kh = self.rh_human(spatial)                                # (B, H, rh)
