@@ -1,0 +1,529 @@
+"""The batched crowd-navigation world: B independent episodes stepped together.
+
+State lives in arrays with a leading env axis (B envs, H humans, K prediction steps); the per-step
+physics, visibility, predictions and bookkeeping run in numba kernels, the rare random events
+(goal changes every 20 steps, respawns) in per-env Python on that env's own random stream
+(:mod:`evonav.sim.scenarios`). Time index t counts actions taken: row 0 of every history is the
+state at reset, row t the state after the t-th action.
+
+One step (:meth:`World.step`), for every active env:
+1. the action is clipped by norm to v_pref;
+2. every human's new velocity comes from ORCA on the current state (reused from the truth rollout
+   of the previous step when one was computed: same inputs, same result);
+3. robot and humans move, ``p += v dt``; t += 1;
+4. random goal changes (every ``goal_change_every`` steps), then end-goal respawns;
+5. termination on the new state, in CrowdNav++'s order: timeout, collision, success;
+6. visibility, closest surface distance, constant-velocity (or truth) predictions, optional truth
+   rollout; history rows t are written.
+The reward is not part of the world: :mod:`evonav.sim.rewards` evaluates it afterwards on the
+same (post-action) state.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numba import njit
+
+from evonav.rewards.interface import make_inst, make_traj
+
+from .config import SimConfig
+from .orca import orca_rollout_batch, orca_step_batch
+from .record import EpisodeRecord
+from .scenarios import episode_rng, goal_changes, initial_scene, sample_human
+
+#: Outcome codes in :attr:`World.outcome`.
+RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
+OUTCOME_NAMES = {SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
+
+
+@njit(cache=True)
+def _move(robot_pos, robot_vel, actions, v_max, human_pos, human_vel, new_vel, dt, active, t):
+    """Clip actions by norm, set velocities and integrate positions of active envs."""
+    b_n, h, _ = human_pos.shape
+    for b in range(b_n):
+        if not active[b]:
+            continue
+        ax = actions[b, 0]
+        ay = actions[b, 1]
+        n = np.sqrt(ax * ax + ay * ay)
+        if n > v_max:
+            ax = ax / n * v_max
+            ay = ay / n * v_max
+        robot_vel[b, 0] = ax
+        robot_vel[b, 1] = ay
+        robot_pos[b, 0] += ax * dt
+        robot_pos[b, 1] += ay * dt
+        for i in range(h):
+            human_vel[b, i, 0] = new_vel[b, i, 0]
+            human_vel[b, i, 1] = new_vel[b, i, 1]
+            human_pos[b, i, 0] += new_vel[b, i, 0] * dt
+            human_pos[b, i, 1] += new_vel[b, i, 1] * dt
+        t[b] += 1
+
+
+@njit(cache=True)
+def _goal_reached(human_pos, human_goal, human_radius, active, out):
+    """out[b, i] = ||g - p|| < r (CrowdNav++'s end-goal test). Returns any()."""
+    b_n, h, _ = human_pos.shape
+    anyr = False
+    for b in range(b_n):
+        for i in range(h):
+            r = False
+            if active[b]:
+                dx = human_goal[b, i, 0] - human_pos[b, i, 0]
+                dy = human_goal[b, i, 1] - human_pos[b, i, 1]
+                r = np.sqrt(dx * dx + dy * dy) < human_radius[b, i]
+            out[b, i] = r
+            anyr = anyr or r
+    return anyr
+
+
+@njit(cache=True)
+def _observe_state(robot_pos, robot_radius, human_pos, human_vel, human_radius, belief_vel,
+                   sensing_range, dt, lag, mask, visible, dmin, pred, nvis):
+    """Visibility (surface distance <= range), closest surface distance, const-vel predictions.
+
+    pred[b, i, k] = p_i + (k+1) dt v_i, with v the current velocity, or (lag) the velocity the
+    robot believed one step earlier (CrowdNav++'s ``prev_human_pos``); belief_vel is then updated
+    with the velocities of the visible humans."""
+    b_n, h, _ = human_pos.shape
+    k_n = pred.shape[2]
+    for b in range(b_n):
+        if not mask[b]:
+            continue
+        best = np.inf
+        cnt = 0
+        for i in range(h):
+            dx = human_pos[b, i, 0] - robot_pos[b, 0]
+            dy = human_pos[b, i, 1] - robot_pos[b, 1]
+            d = np.sqrt(dx * dx + dy * dy) - robot_radius - human_radius[b, i]
+            if d < best:
+                best = d
+            vis = d <= sensing_range
+            visible[b, i] = vis
+            if vis:
+                cnt += 1
+            if lag:
+                vx = belief_vel[b, i, 0]
+                vy = belief_vel[b, i, 1]
+            else:
+                vx = human_vel[b, i, 0]
+                vy = human_vel[b, i, 1]
+            for k in range(k_n):
+                pred[b, i, k, 0] = human_pos[b, i, 0] + (k + 1) * dt * vx
+                pred[b, i, k, 1] = human_pos[b, i, 1] + (k + 1) * dt * vy
+            if vis:
+                belief_vel[b, i, 0] = human_vel[b, i, 0]
+                belief_vel[b, i, 1] = human_vel[b, i, 1]
+        dmin[b] = best
+        nvis[b] = cnt
+
+
+@njit(cache=True)
+def _build_obs(env_ids, robot_pos, robot_vel, robot_goal, robot_radius, v_pref, theta,
+               human_pos, visible, pred, pad, robot_node, temporal, spatial, masks, detected):
+    """CrowdNav++ ``CrowdSimPred`` observation rows for ``env_ids`` (output row n = env_ids[n]).
+
+    spatial[n, r] = [p - x, p1 - x, ..., pK - x] of the r-th closest visible human (x = robot
+    position now), remaining rows = pad; masks[n, :nvis] = 1; detected = max(nvis, 1)."""
+    h = human_pos.shape[1]
+    k_n = pred.shape[2]
+    h_max = spatial.shape[1]
+    order = np.empty(h, np.int64)
+    dist = np.empty(h)
+    for n in range(env_ids.shape[0]):
+        b = env_ids[n]
+        rx = robot_pos[b, 0]
+        ry = robot_pos[b, 1]
+        robot_node[n, 0] = rx
+        robot_node[n, 1] = ry
+        robot_node[n, 2] = robot_radius
+        robot_node[n, 3] = robot_goal[b, 0]
+        robot_node[n, 4] = robot_goal[b, 1]
+        robot_node[n, 5] = v_pref
+        robot_node[n, 6] = theta
+        temporal[n, 0] = robot_vel[b, 0]
+        temporal[n, 1] = robot_vel[b, 1]
+        m = 0
+        for i in range(h):
+            if visible[b, i]:
+                dx = human_pos[b, i, 0] - rx
+                dy = human_pos[b, i, 1] - ry
+                d = np.sqrt(dx * dx + dy * dy)
+                k = m
+                while k > 0 and d < dist[k - 1]:
+                    dist[k] = dist[k - 1]
+                    order[k] = order[k - 1]
+                    k -= 1
+                dist[k] = d
+                order[k] = i
+                m += 1
+        for r in range(h_max):
+            if r < m:
+                i = order[r]
+                spatial[n, r, 0] = human_pos[b, i, 0] - rx
+                spatial[n, r, 1] = human_pos[b, i, 1] - ry
+                for k in range(k_n):
+                    spatial[n, r, 2 + 2 * k] = pred[b, i, k, 0] - rx
+                    spatial[n, r, 3 + 2 * k] = pred[b, i, k, 1] - ry
+                masks[n, r] = 1.0
+            else:
+                for c in range(spatial.shape[2]):
+                    spatial[n, r, c] = pad
+                masks[n, r] = 0.0
+        detected[n, 0] = max(m, 1)
+
+
+class World:
+    """B crowd-navigation episodes in lock step (no reward, no auto-reset: see the env).
+
+    Args:
+        config: the :class:`SimConfig`.
+        num_envs: B.
+        record: keep the full histories needed for :class:`EpisodeRecord` (velocities, goals,
+            visibility, predictions, truth, rewards); positions and radii are always kept.
+
+    Public state (read-only for callers; shapes with B envs, H humans, K steps):
+        robot_pos, robot_vel, robot_goal, robot_start (B, 2); human_pos, human_vel, human_goal
+        (B, H, 2); human_radius, human_v_pref, human_neighbor_dist (B, H); visible (B, H) bool;
+        dmin (B,) closest surface distance; pred (B, H, K, 2) the policy's predictions;
+        truth (B, H, K, 2) true future (when computed); t (B,) steps taken; outcome (B,) codes;
+        seeds (B,); active (B,) envs that are stepped.
+    """
+
+    def __init__(self, config: SimConfig, num_envs: int, record: bool = False) -> None:
+        if not isinstance(config, SimConfig):
+            raise TypeError(f"config must be a SimConfig, got {type(config).__name__}")
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.config = config
+        self.num_envs = b = int(num_envs)
+        self.num_humans = h = config.human_num
+        self.k = k = config.predict_steps
+        self.record = bool(record)
+        self.need_truth = bool(config.compute_truth or config.predictor == "truth")
+        t_max = config.max_steps
+        self.max_steps = t_max
+        f = np.float64
+        self.robot_pos = np.zeros((b, 2), f)
+        self.robot_vel = np.zeros((b, 2), f)
+        self.robot_goal = np.zeros((b, 2), f)
+        self.robot_start = np.zeros((b, 2), f)
+        self.human_pos = np.zeros((b, h, 2), f)
+        self.human_vel = np.zeros((b, h, 2), f)
+        self.human_goal = np.zeros((b, h, 2), f)
+        self.human_radius = np.full((b, h), config.human_radius, f)
+        self.human_v_pref = np.full((b, h), config.human_v_pref, f)
+        self.human_neighbor_dist = np.full((b, h), config.orca_neighbor_dist, f)
+        self._orca_radius = np.zeros((b, h), f)
+        self._seen_radius = np.zeros((b, h, h), f)
+        self._nd_shared = np.full(b, config.orca_neighbor_dist, f)
+        self._nd_own = np.full((b, h), config.orca_neighbor_dist, f)
+        self._pending = np.zeros((b, h), bool)
+        self._any_pending = False
+        self.visible = np.zeros((b, h), bool)
+        self.num_visible = np.zeros(b, np.int64)
+        self.dmin = np.full(b, np.inf)
+        self.pred = np.zeros((b, h, k, 2), f)
+        self.truth = np.zeros((b, h, k, 2), f) if self.need_truth else None
+        self._belief_vel = np.zeros((b, h, 2), f)
+        self._next_vel = np.zeros((b, h, 2), f)
+        self._next_valid = np.zeros(b, bool)
+        self._new_vel = np.zeros((b, h, 2), f)
+        self._reached = np.zeros((b, h), bool)
+        self.t = np.zeros(b, np.int64)
+        self.outcome = np.zeros(b, np.int8)
+        self.seeds = np.full(b, -1, np.int64)
+        self.active = np.zeros(b, bool)
+        self.num_respawns = np.zeros(b, np.int64)
+        self.num_goal_changes = np.zeros(b, np.int64)
+        self._rngs: list[np.random.RandomState | None] = [None] * b
+        self.policy_rngs: list[np.random.Generator | None] = [None] * b
+        n = t_max + 1
+        self.hist_robot_pos = np.zeros((b, n, 2), f)
+        self.hist_human_pos = np.zeros((b, n, h, 2), f)
+        self.hist_human_radius = np.zeros((b, n, h), f)
+        if self.record:
+            self.hist_robot_vel = np.zeros((b, n, 2), f)
+            self.hist_human_vel = np.zeros((b, n, h, 2), f)
+            self.hist_human_goal = np.zeros((b, n, h, 2), f)
+            self.hist_visible = np.zeros((b, n, h), bool)
+            self.hist_pred = np.zeros((b, n, h, k, 2), f)
+            self.hist_truth = np.zeros((b, n, h, k, 2), f) if self.need_truth else None
+            self.hist_reward = np.zeros((b, n), f)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, env_ids: Sequence[int] | np.ndarray, seeds: Sequence[int] | np.ndarray) -> None:
+        """Start new episodes in envs ``env_ids`` with scenario ``seeds`` (same length)."""
+        env_ids = np.asarray(env_ids, dtype=np.int64).reshape(-1)
+        seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
+        if env_ids.shape != seeds.shape:
+            raise ValueError(f"{env_ids.size} env ids but {seeds.size} seeds")
+        if env_ids.size and (env_ids.min() < 0 or env_ids.max() >= self.num_envs):
+            raise IndexError(f"env ids must be in [0, {self.num_envs}), got {env_ids.tolist()}")
+        cfg = self.config
+        for b, seed in zip(env_ids.tolist(), seeds.tolist()):
+            rng = episode_rng(seed)
+            sc = initial_scene(rng, cfg)
+            self._rngs[b] = rng
+            self.policy_rngs[b] = np.random.default_rng([int(seed), 0x5EED])
+            self.seeds[b] = seed
+            self.robot_start[b] = sc.robot_start
+            self.robot_pos[b] = sc.robot_start
+            self.robot_goal[b] = sc.robot_goal
+            self.robot_vel[b] = 0.0
+            self.human_pos[b] = sc.pos
+            self.human_goal[b] = sc.goal
+            self.human_vel[b] = 0.0
+            self.human_radius[b] = sc.radius
+            self.human_v_pref[b] = sc.v_pref
+            self._orca_radius[b] = sc.radius + cfg.orca_pad
+            if cfg.randomize_attributes:
+                self._nd_own[b] = sc.nd_draws
+                self._nd_shared[b] = sc.nd_draws[-1]
+            else:
+                self._nd_own[b] = cfg.orca_neighbor_dist
+                self._nd_shared[b] = cfg.orca_neighbor_dist
+            self._pending[b] = True
+            self._belief_vel[b] = 0.0
+            self._next_valid[b] = False
+            self.t[b] = 0
+            self.outcome[b] = RUNNING
+            self.active[b] = True
+            self.num_respawns[b] = 0
+            self.num_goal_changes[b] = 0
+        self._any_pending = True
+        mask = np.zeros(self.num_envs, bool)
+        mask[env_ids] = True
+        self._post(mask)
+        if self.record:
+            self.hist_reward[env_ids] = 0.0
+
+    def deactivate(self, env_ids: Sequence[int] | np.ndarray) -> None:
+        """Stop stepping these envs (until their next reset)."""
+        self.active[np.asarray(env_ids, dtype=np.int64)] = False
+
+    # ------------------------------------------------------------------ ORCA bookkeeping
+    def _build_pending(self) -> None:
+        """Give humans whose (CrowdNav++) ORCA simulator is not built yet their neighbour range
+        and their view of the others' radii, as CrowdNav++ does on a human's first ``predict``."""
+        if not self._any_pending:
+            return
+        cfg = self.config
+        mode = cfg.orca_neighbor_dist_mode
+        for b, i in zip(*np.nonzero(self._pending)):
+            if not cfg.randomize_attributes or mode == "fixed":
+                nd = cfg.orca_neighbor_dist
+            elif mode == "crowdnav":
+                nd = self._nd_shared[b]
+            else:
+                nd = self._nd_own[b, i]
+            self.human_neighbor_dist[b, i] = nd
+            self._seen_radius[b, i, :] = self._orca_radius[b]
+        self._pending[:] = False
+        self._any_pending = False
+
+    def _orca_args(self) -> tuple:
+        cfg = self.config
+        return (self._orca_radius, self._seen_radius, self.human_v_pref, self.human_goal,
+                self.human_neighbor_dist, cfg.max_neighbors, float(cfg.orca_time_horizon),
+                float(cfg.dt))
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray) -> None:
+        """Advance every active env by one step with robot ``actions`` (B, 2) (vx, vy in m/s;
+        clipped by norm to v_pref). Rows of inactive envs are ignored."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
+        act = self.active
+        if np.any(self.outcome[act] != RUNNING):
+            bad = np.nonzero(act & (self.outcome != RUNNING))[0].tolist()
+            raise RuntimeError(f"envs {bad} are done; reset them before stepping")
+        if not np.all(np.isfinite(actions[act])):
+            bad = np.nonzero(act & ~np.all(np.isfinite(actions), axis=1))[0].tolist()
+            raise ValueError(f"non-finite actions for envs {bad}")
+        cfg = self.config
+        self._build_pending()
+        need = act & ~self._next_valid
+        if need.all():
+            orca_step_batch(self.human_pos, self.human_vel, *self._orca_args(), act, self._new_vel)
+        else:
+            if need.any():
+                orca_step_batch(self.human_pos, self.human_vel, *self._orca_args(), need,
+                                self._new_vel)
+            reuse = act & self._next_valid
+            self._new_vel[reuse] = self._next_vel[reuse]
+        _move(self.robot_pos, self.robot_vel, actions, float(cfg.robot_v_pref), self.human_pos,
+              self.human_vel, self._new_vel, float(cfg.dt), act, self.t)
+        self._events(act)
+        # termination: timeout, collision, success (CrowdNav++ order)
+        self._post(act)
+        self._terminate(act)
+
+    def _events(self, act: np.ndarray) -> None:
+        cfg = self.config
+        every = cfg.goal_change_every
+        if cfg.random_goal_changing:
+            for b in np.nonzero(act & (self.t % every == 0))[0].tolist():
+                changed = goal_changes(self._rngs[b], cfg, self.robot_pos[b], self.robot_goal[b],
+                                       self.human_pos[b], self.human_goal[b], self.human_radius[b],
+                                       self.human_v_pref[b])
+                self.num_goal_changes[b] += len(changed)
+        if cfg.end_goal_changing and _goal_reached(self.human_pos, self.human_goal,
+                                                   self.human_radius, act, self._reached):
+            for b in np.nonzero(self._reached.any(axis=1))[0].tolist():
+                for i in range(self.num_humans):
+                    if not self._reached[b, i]:
+                        continue
+                    # CrowdNav++ re-tests each human after earlier replacements in the same loop
+                    d = self.human_goal[b, i] - self.human_pos[b, i]
+                    if not np.hypot(d[0], d[1]) < self.human_radius[b, i]:
+                        continue
+                    self._respawn(b, i)
+
+    def _respawn(self, b: int, i: int) -> None:
+        cfg = self.config
+        nh = sample_human(self._rngs[b], cfg, self.robot_pos[b], self.robot_goal[b],
+                          self.human_pos[b], self.human_goal[b], self.human_radius[b])
+        self.human_pos[b, i] = nh.pos
+        self.human_goal[b, i] = nh.goal
+        self.human_vel[b, i] = 0.0
+        self.human_radius[b, i] = nh.radius
+        self.human_v_pref[b, i] = nh.v_pref
+        self._orca_radius[b, i] = nh.radius + cfg.orca_pad
+        if nh.neighbor_dist_draw is not None:
+            self._nd_own[b, i] = nh.neighbor_dist_draw
+            self._nd_shared[b] = nh.neighbor_dist_draw
+        if not cfg.orca_stale_radii:
+            self._seen_radius[b, :, i] = self._orca_radius[b, i]
+        self._pending[b, i] = True
+        self._any_pending = True
+        self.num_respawns[b] += 1
+
+    def _post(self, mask: np.ndarray) -> None:
+        """Observation-side state of the envs in ``mask`` (visibility, dmin, predictions, truth)
+        and their history rows."""
+        cfg = self.config
+        _observe_state(self.robot_pos, float(cfg.robot_radius), self.human_pos, self.human_vel,
+                       self.human_radius, self._belief_vel, float(cfg.sensing_range),
+                       float(cfg.dt), bool(cfg.const_vel_lag), mask, self.visible, self.dmin,
+                       self.pred, self.num_visible)
+        if self.need_truth:
+            self._build_pending()
+            orca_rollout_batch(self.human_pos, self.human_vel, *self._orca_args(), mask, self.k,
+                               self.truth, self._next_vel)
+            self._next_valid[mask] = True
+            if cfg.predictor == "truth":
+                self.pred[mask] = self.truth[mask]
+        ids = np.nonzero(mask)[0]
+        tt = self.t[ids]
+        self.hist_robot_pos[ids, tt] = self.robot_pos[ids]
+        self.hist_human_pos[ids, tt] = self.human_pos[ids]
+        self.hist_human_radius[ids, tt] = self.human_radius[ids]
+        if self.record:
+            self.hist_robot_vel[ids, tt] = self.robot_vel[ids]
+            self.hist_human_vel[ids, tt] = self.human_vel[ids]
+            self.hist_human_goal[ids, tt] = self.human_goal[ids]
+            self.hist_visible[ids, tt] = self.visible[ids]
+            self.hist_pred[ids, tt] = self.pred[ids]
+            if self.hist_truth is not None:
+                self.hist_truth[ids, tt] = self.truth[ids]
+
+    def _terminate(self, act: np.ndarray) -> None:
+        cfg = self.config
+        d = self.robot_pos - self.robot_goal
+        reached = np.hypot(d[:, 0], d[:, 1]) < cfg.goal_threshold
+        out = np.where(reached, SUCCESS, RUNNING)
+        out = np.where(self.dmin < 0.0, COLLISION, out)
+        out = np.where(self.t >= self.max_steps, TIMEOUT, out)
+        self.outcome[act] = out[act]
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def done(self) -> np.ndarray:
+        """(B,) bool: the episode in this env has ended (outcome != running)."""
+        return self.outcome != RUNNING
+
+    def observe(self, env_ids: Sequence[int] | np.ndarray | None = None,
+                out: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """The CrowdNav++ observation of ``env_ids`` (default all), float32 arrays:
+        robot_node (n, 7), temporal_edges (n, 2), spatial_edges (n, H_max, 2(K+1)),
+        visible_masks (n, H_max), detected_human_num (n, 1)."""
+        cfg = self.config
+        ids = (np.arange(self.num_envs, dtype=np.int64) if env_ids is None
+               else np.asarray(env_ids, dtype=np.int64).reshape(-1))
+        n = ids.size
+        hm = cfg.max_human_num
+        if out is None:
+            out = {
+                "robot_node": np.empty((n, 7), np.float32),
+                "temporal_edges": np.empty((n, 2), np.float32),
+                "spatial_edges": np.empty((n, hm, 2 * (self.k + 1)), np.float32),
+                "visible_masks": np.empty((n, hm), np.float32),
+                "detected_human_num": np.empty((n, 1), np.float32),
+            }
+        _build_obs(ids, self.robot_pos, self.robot_vel, self.robot_goal, float(cfg.robot_radius),
+                   float(cfg.robot_v_pref), float(cfg.robot_theta), self.human_pos, self.visible,
+                   self.pred, float(cfg.pad_value), out["robot_node"], out["temporal_edges"],
+                   out["spatial_edges"], out["visible_masks"], out["detected_human_num"])
+        return dict(out)
+
+    def inst(self, env_id: int) -> Mapping[str, Any]:
+        """The reward interface's ``inst`` for env ``env_id`` now (read-only views, valid until
+        the next step). See :mod:`evonav.rewards.interface`."""
+        b = int(env_id)
+        cfg = self.config
+        t = int(self.t[b])
+        return make_inst(
+            robot_start=self.robot_start[b], robot_goal=self.robot_goal[b],
+            robot_radius=cfg.robot_radius, v_max=cfg.robot_v_pref,
+            goal_threshold=cfg.goal_threshold, dt=cfg.dt, step=t, time_limit=cfg.time_limit,
+            sensing_range=cfg.sensing_range, robot_velocity=self.robot_vel[b],
+            human_trajectories=self.hist_human_pos[b, : t + 1],
+            human_velocities=self.human_vel[b],
+            human_radii_history=self.hist_human_radius[b, : t + 1],
+            human_visible=self.visible[b], human_predictions=self.pred[b])
+
+    def traj(self, env_id: int) -> np.ndarray:
+        """Robot positions from reset to now, (t+1, 2), read-only view."""
+        b = int(env_id)
+        return make_traj(self.hist_robot_pos[b, : int(self.t[b]) + 1])
+
+    def set_rewards(self, rewards: np.ndarray) -> None:
+        """Store the rewards of the step just taken (row t) for recorded envs."""
+        if self.record:
+            ids = np.nonzero(self.active)[0]
+            self.hist_reward[ids, self.t[ids]] = np.asarray(rewards, dtype=np.float64)[ids]
+
+    def episode_record(self, env_id: int, policy: str = "",
+                       info: Mapping[str, Any] | None = None) -> EpisodeRecord:
+        """The finished (or current) episode of env ``env_id`` as an :class:`EpisodeRecord`
+        (copies). Needs ``record=True``."""
+        if not self.record:
+            raise RuntimeError("World was created with record=False; no episode histories kept")
+        b = int(env_id)
+        cfg = self.config
+        n = int(self.t[b]) + 1
+        code = int(self.outcome[b])
+        extra = {"num_respawns": int(self.num_respawns[b]),
+                 "num_goal_changes": int(self.num_goal_changes[b]),
+                 "timeout_time": cfg.time_limit - cfg.timeout_margin,
+                 "predictor": cfg.predictor, "const_vel_lag": cfg.const_vel_lag}
+        if info:
+            extra.update(info)
+        return EpisodeRecord(
+            seed=int(self.seeds[b]), setting=cfg.setting, dt=cfg.dt,
+            robot_radius=cfg.robot_radius, goal_threshold=cfg.goal_threshold,
+            v_max=cfg.robot_v_pref, sensing_range=cfg.sensing_range, time_limit=cfg.time_limit,
+            robot_start=self.robot_start[b].copy(), robot_goal=self.robot_goal[b].copy(),
+            robot_pos=self.hist_robot_pos[b, :n].copy(), robot_vel=self.hist_robot_vel[b, :n].copy(),
+            human_pos=self.hist_human_pos[b, :n].copy(), human_vel=self.hist_human_vel[b, :n].copy(),
+            human_radius=self.hist_human_radius[b, :n].copy(),
+            human_goal=self.hist_human_goal[b, :n].copy(), visible=self.hist_visible[b, :n].copy(),
+            pred=self.hist_pred[b, :n].copy(),
+            truth_future=None if self.hist_truth is None else self.hist_truth[b, :n].copy(),
+            rewards=self.hist_reward[b, :n].copy(),
+            outcome=OUTCOME_NAMES.get(code, "running"), policy=policy, info=extra)
