@@ -146,8 +146,12 @@ class _ConstPerturber(ast.NodeTransformer):
         parent = self.stack[-1] if self.stack else None
         if isinstance(parent, ast.arguments):
             return False
-        if isinstance(parent, ast.BinOp) and isinstance(parent.op, ast.Pow) and parent.right is node:
-            return False
+        chain = [*self.stack, node]
+        for j in range(len(chain) - 1):
+            anc = chain[j]
+            if isinstance(anc, ast.BinOp) and isinstance(anc.op, ast.Pow) \
+                    and anc.right is chain[j + 1]:
+                return False  # exponents (x ** 2, 2 ** (k + 2)) are structure, not weights
         for anc in reversed(self.stack):
             if isinstance(anc, (ast.Subscript, ast.Slice, ast.keyword, ast.arguments)):
                 return False
@@ -211,7 +215,6 @@ def perturb_constants(source: str, rng: random.Random, *, sigma: float = 0.3, pr
     t = _ConstPerturber(rng, sigma, prob, only)
     new_tree = t.visit(tree)
     if not t.changes and at_least_one:
-        t2 = _ConstPerturber(rng, sigma, 1.0, only)
         probe = _ConstPerturber(random.Random(0), sigma, 1.0, only)
         probe.visit(parse(source))
         if probe.changes:
