@@ -20,7 +20,8 @@ from typing import Literal
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
+from matplotlib.collections import LineCollection, PatchCollection
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
@@ -35,6 +36,7 @@ HUMAN_COLOR = "#ff9f1c"
 HIDDEN_COLOR = "#b0b0b0"
 INTRUDE_COLOR = "#d62728"
 GOAL_COLOR = "#2ca02c"
+_EDGES = np.array([(0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0)])
 
 
 def new_axes(size_in: float = 6.0, dpi: int = 100) -> Axes:
@@ -75,18 +77,22 @@ def _trail_segments(xy: np.ndarray) -> np.ndarray:
 
 def render_frame(record: EpisodeRecord, t: int, ax: Axes | None = None, *, trail: int = 8,
                  show_pred: bool = True, show_truth: bool = False, show_human_goals: bool = False,
-                 intrusion_dist: float = INTRUSION_DIST, half_width: float | None = None,
-                 title: str | None = None) -> Axes:
+                 label_humans: bool = True, intrusion_dist: float = INTRUSION_DIST,
+                 half_width: float | None = None, title: str | None = None) -> Axes:
     """Draw state ``t`` (0..T) of ``record`` on ``ax`` (a new Agg figure when None).
+
+    Repeated calls on the same axes for the same record only replace the moving parts (fast
+    animation); any other axes content is cleared first.
 
     Args:
         record: the episode.
         t: state index, 0 = reset, T = final state; negative values count from the end.
-        ax: axes to draw on (cleared first).
+        ax: axes to draw on.
         trail: number of past steps shown as trails (0 = none).
         show_pred: draw ``record.pred[t]`` (the policy's predictions) for visible humans.
         show_truth: also draw every human's true future ``record.truth_future[t]``.
         show_human_goals: mark each human's goal.
+        label_humans: write each human's index on its disc.
         intrusion_dist: centre distance (m) under which a true future position is an intrusion.
         half_width: half-width of the square view (m); default fits the whole episode.
         title: overrides the default title (policy, setting, seed, time, outcome on the last frame).
@@ -100,14 +106,19 @@ def render_frame(record: EpisodeRecord, t: int, ax: Axes | None = None, *, trail
     t = t % (T + 1)
     if ax is None:
         ax = new_axes()
-    ax.clear()
     hw = episode_extent(record) if half_width is None else float(half_width)
-    ax.set_xlim(-hw, hw)
-    ax.set_ylim(-hw, hw)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(True, lw=0.3, alpha=0.5)
+    key = (id(record), record.seed, record.policy, T, hw)
+    state = getattr(ax, "_evonav_frame", None)
+    if state is None or state["key"] != key:
+        ax.clear()
+        _draw_static(ax, record, hw)
+        state = {"key": key, "dyn": []}
+        ax._evonav_frame = state
+    else:
+        for artist in state["dyn"]:
+            artist.remove()
+    dyn: list = []
+    state["dyn"] = dyn
 
     rp = np.asarray(record.robot_pos, dtype=float)
     hp = np.asarray(record.human_pos[t], dtype=float)
@@ -122,54 +133,57 @@ def render_frame(record: EpisodeRecord, t: int, ax: Axes | None = None, *, trail
         segs = [_trail_segments(np.asarray(record.human_pos[t0:t + 1, h], float)) for h in range(H)]
         segs = [s for s in segs if len(s)]
         if segs:
-            ax.add_collection(LineCollection(np.concatenate(segs), colors=HUMAN_COLOR, lw=0.8,
-                                             alpha=0.5))
-        ax.plot(rp[t0:t + 1, 0], rp[t0:t + 1, 1], color=ROBOT_COLOR, lw=1.2, alpha=0.7)
+            dyn.append(ax.add_collection(LineCollection(np.concatenate(segs), colors=HUMAN_COLOR,
+                                                        lw=0.8, alpha=0.5), autolim=False))
+        dyn += ax.plot(rp[t0:t + 1, 0], rp[t0:t + 1, 1], color=ROBOT_COLOR, lw=1.2, alpha=0.7)
 
-    # goal and sensing range (sensing is surface to surface: the circle is where the robot's
-    # range reaches, a human is seen when its disc touches it)
-    g = np.asarray(record.robot_goal, dtype=float)
-    ax.plot(g[0], g[1], marker="*", ms=14, color=GOAL_COLOR, zorder=5, ls="none")
-    ax.add_patch(Circle(g, record.goal_threshold, fill=False, ec=GOAL_COLOR, lw=0.8, ls=":"))
-    ax.add_patch(Circle(rp[t], record.sensing_range + record.robot_radius, fill=False,
-                        ec=ROBOT_COLOR, lw=0.8, ls="--", alpha=0.6))
+    # sensing range: surface to surface, so the circle is where the robot's range reaches; a
+    # human is seen when its disc touches it
+    dyn.append(ax.add_patch(Circle(rp[t], record.sensing_range + record.robot_radius, fill=False,
+                                   ec=ROBOT_COLOR, lw=0.8, ls="--", alpha=0.6)))
 
-    # humans
-    for h in range(H):
-        if intr_h[h]:
-            fc, ec, lw = INTRUDE_COLOR, "black", 1.5
-        elif vis[h]:
-            fc, ec, lw = HUMAN_COLOR, "black", 0.6
-        else:
-            fc, ec, lw = HIDDEN_COLOR, "none", 0.0
-        ax.add_patch(Circle(hp[h], hr[h], fc=fc, ec=ec, lw=lw, alpha=0.85, zorder=3))
-        ax.annotate(str(h), hp[h], ha="center", va="center", fontsize=6, zorder=4)
+    # humans: one collection (intruders red, visible orange, unseen grey)
+    if H:
+        fc = np.where(intr_h, 2, np.where(vis, 1, 0))
+        palette = np.array([to_rgba(HIDDEN_COLOR, 0.85), to_rgba(HUMAN_COLOR, 0.85),
+                            to_rgba(INTRUDE_COLOR, 0.85)])
+        discs = PatchCollection([Circle(hp[h], hr[h]) for h in range(H)], facecolors=palette[fc],
+                                edgecolors=_EDGES[fc],
+                                linewidths=np.choose(fc, [0.0, 0.6, 1.5]), zorder=3)
+        discs.set_gid("humans")
+        dyn.append(ax.add_collection(discs, autolim=False))
+        if label_humans:
+            dyn += [ax.text(hp[h, 0], hp[h, 1], str(h), ha="center", va="center", fontsize=6,
+                            zorder=4) for h in range(H)]
     if show_human_goals and H:
         hg = np.asarray(record.human_goal[t], dtype=float)
-        ax.plot(hg[:, 0], hg[:, 1], "x", color=HUMAN_COLOR, ms=4, alpha=0.6, ls="none")
-    if show_pred and H and np.asarray(record.pred).size:
-        pr = np.asarray(record.pred[t], dtype=float)  # (H, K, 2)
+        dyn += ax.plot(hg[:, 0], hg[:, 1], "x", color=HUMAN_COLOR, ms=4, alpha=0.6, ls="none")
+    if show_pred and H and np.asarray(record.pred).size and vis.any():
+        pr = np.asarray(record.pred[t], dtype=float)[vis]  # (n, K, 2)
         K = pr.shape[1]
-        for k in range(K):
-            sel = vis
-            ax.scatter(pr[sel, k, 0], pr[sel, k, 1], s=8, color=HUMAN_COLOR,
-                       alpha=0.9 * (1 - k / (K + 1)), zorder=2, linewidths=0)
+        alpha = np.repeat(0.9 * (1 - np.arange(K) / (K + 1)), pr.shape[0]).reshape(K, -1).T
+        colors = np.tile(to_rgba(HUMAN_COLOR), (pr.shape[0] * K, 1))
+        colors[:, 3] = alpha.ravel()
+        dyn.append(ax.scatter(pr[..., 0].ravel(), pr[..., 1].ravel(), s=8, c=colors, zorder=2,
+                              linewidths=0))
     if record.truth_future is not None and H:
         tf = np.asarray(record.truth_future[t], dtype=float)
         if show_truth:
-            ax.scatter(tf[..., 0].ravel(), tf[..., 1].ravel(), s=6, marker=".", color="black",
-                       alpha=0.4, zorder=2)
+            dyn.append(ax.scatter(tf[..., 0].ravel(), tf[..., 1].ravel(), s=6, marker=".",
+                                  color="black", alpha=0.4, zorder=2))
         if intr_k.size and intr_k.any():
-            ax.scatter(tf[intr_k][:, 0], tf[intr_k][:, 1], s=22, marker="x", color=INTRUDE_COLOR,
-                       zorder=6)
+            dyn.append(ax.scatter(tf[intr_k][:, 0], tf[intr_k][:, 1], s=22, marker="x",
+                                  color=INTRUDE_COLOR, zorder=6))
 
     # robot
     r_fc = INTRUDE_COLOR if (t == T and record.outcome == "collision") else ROBOT_COLOR
-    ax.add_patch(Circle(rp[t], record.robot_radius, fc=r_fc, ec="black", lw=1.0, zorder=5))
+    robot = Circle(rp[t], record.robot_radius, fc=r_fc, ec="black", lw=1.0, zorder=5)
+    robot.set_gid("robot")
+    dyn.append(ax.add_patch(robot))
     v = np.asarray(record.robot_vel[t], dtype=float)
     if np.linalg.norm(v) > 1e-9:
-        ax.arrow(rp[t, 0], rp[t, 1], v[0] * 0.6, v[1] * 0.6, width=0.03, color="black", zorder=6,
-                 length_includes_head=True)
+        dyn.append(ax.arrow(rp[t, 0], rp[t, 1], v[0] * 0.6, v[1] * 0.6, width=0.03,
+                            color="black", zorder=6, length_includes_head=True))
 
     if title is None:
         title = f"{record.policy or 'policy'} | {record.setting} | seed {record.seed} | " \
@@ -180,6 +194,21 @@ def render_frame(record: EpisodeRecord, t: int, ax: Axes | None = None, *, trail
             title += " | intrusion"
     ax.set_title(title, fontsize=9)
     return ax
+
+
+def _draw_static(ax: Axes, record: EpisodeRecord, hw: float) -> None:
+    """Axes limits, labels, grid, and the robot goal with its threshold circle."""
+    ax.set_xlim(-hw, hw)
+    ax.set_ylim(-hw, hw)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    g = np.asarray(record.robot_goal, dtype=float)
+    ax.plot(g[0], g[1], marker="*", ms=14, color=GOAL_COLOR, zorder=5, ls="none")
+    goal = Circle(g, record.goal_threshold, fill=False, ec=GOAL_COLOR, lw=0.8, ls=":")
+    goal.set_gid("goal")
+    ax.add_patch(goal)
 
 
 def save_frame(record: EpisodeRecord, t: int, path: str | os.PathLike, *, dpi: int = 100,
