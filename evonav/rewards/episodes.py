@@ -1,0 +1,172 @@
+"""Episodes as the reward runtime sees them: the fields of an :class:`EpisodeRecord` that the
+state interface needs, packed once, and the per-frame ``(inst, traj)`` views built from them.
+
+Only what ``compute_reward`` may see is packed: the humans' goals, their true future
+(``truth_future``) and the env's own rewards stay behind, so no candidate can read them.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from evonav.rewards.interface import make_inst, make_traj
+from evonav.sim.record import EpisodeRecord
+
+#: Scalar constants copied from an EpisodeRecord (units as in the record: m, s, m/s).
+SCALAR_FIELDS: tuple[str, ...] = (
+    "robot_radius", "v_max", "goal_threshold", "dt", "time_limit", "sensing_range",
+)
+#: Array fields copied from an EpisodeRecord.
+ARRAY_FIELDS: tuple[str, ...] = (
+    "robot_start", "robot_goal", "robot_pos", "robot_vel", "human_pos", "human_vel",
+    "human_radius", "visible", "pred",
+)
+
+Episode = dict[str, Any]
+"""One packed episode: :data:`SCALAR_FIELDS` as floats, :data:`ARRAY_FIELDS` as arrays."""
+
+
+def _shape_error(name: str, expected: str, got: tuple[int, ...]) -> ValueError:
+    return ValueError(f"EpisodeRecord.{name} must have shape {expected}, got {got}")
+
+
+def episode_arrays(record: EpisodeRecord | Mapping[str, Any]) -> Episode:
+    """Pack and check the interface fields of one record.
+
+    Args:
+        record: an :class:`EpisodeRecord` (or a mapping with the same field names).
+
+    Returns:
+        A dict with float scalars and float64 / bool arrays (copies, C-contiguous):
+        ``robot_pos`` (T+1, 2), ``robot_vel`` (T+1, 2), ``human_pos`` / ``human_vel``
+        (T+1, H, 2), ``human_radius`` (T+1, H), ``visible`` (T+1, H), ``pred`` (T+1, H, K, 2),
+        ``robot_start`` / ``robot_goal`` (2,).
+
+    Raises:
+        ValueError: a missing field, a wrong shape or T < 1, naming the field.
+    """
+    get = record.get if isinstance(record, Mapping) else (lambda k: getattr(record, k, None))
+    ep: Episode = {}
+    for k in SCALAR_FIELDS:
+        v = get(k)
+        if v is None:
+            raise ValueError(f"EpisodeRecord lacks field '{k}'")
+        ep[k] = float(v)
+    for k in ARRAY_FIELDS:
+        v = get(k)
+        if v is None:
+            raise ValueError(f"EpisodeRecord lacks field '{k}'")
+        dtype = bool if k == "visible" else np.float64
+        ep[k] = np.ascontiguousarray(np.asarray(v, dtype=dtype))
+    rp = ep["robot_pos"]
+    if rp.ndim != 2 or rp.shape[1] != 2 or rp.shape[0] < 2:
+        raise ValueError(f"EpisodeRecord.robot_pos must have shape (T+1, 2) with T >= 1, got "
+                         f"{rp.shape}")
+    n = rp.shape[0]
+    hp = ep["human_pos"]
+    if hp.ndim != 3 or hp.shape[0] != n or hp.shape[2] != 2:
+        raise _shape_error("human_pos", f"({n}, H, 2)", hp.shape)
+    h = hp.shape[1]
+    expect = {
+        "robot_start": (2,), "robot_goal": (2,), "robot_vel": (n, 2), "human_vel": (n, h, 2),
+        "human_radius": (n, h), "visible": (n, h),
+    }
+    for k, shp in expect.items():
+        if ep[k].shape != shp:
+            raise _shape_error(k, str(shp), ep[k].shape)
+    pr = ep["pred"]
+    if pr.ndim != 4 or pr.shape[:2] != (n, h) or pr.shape[3] != 2:
+        raise _shape_error("pred", f"({n}, {h}, K, 2)", pr.shape)
+    return ep
+
+
+def freeze_episode(ep: Episode) -> Episode:
+    """Make every array of a packed episode immutable (backed by ``bytes``).
+
+    NumPy refuses to make such arrays writeable again, so no candidate, whatever attribute it
+    reaches, can change the data other frames or other candidates read.
+    """
+    out: Episode = {}
+    for k, v in ep.items():
+        if isinstance(v, np.ndarray):
+            out[k] = np.frombuffer(v.tobytes(), dtype=v.dtype).reshape(v.shape)
+        else:
+            out[k] = v
+    return out
+
+
+def num_steps(ep: Episode) -> int:
+    """T, the number of actions (= reward calls) in a packed episode."""
+    return int(ep["robot_pos"].shape[0] - 1)
+
+
+def frame(ep: Episode, t: int) -> tuple[Mapping[str, Any], np.ndarray]:
+    """The ``(inst, traj)`` pair for step ``t`` (1..T) of a packed episode.
+
+    Views only (nothing is copied); everything read-only. Follows the interface's timing
+    convention: the state after the ``t``-th action.
+    """
+    return (
+        make_inst(
+            robot_start=ep["robot_start"], robot_goal=ep["robot_goal"],
+            robot_radius=ep["robot_radius"], v_max=ep["v_max"],
+            goal_threshold=ep["goal_threshold"], dt=ep["dt"], step=t,
+            time_limit=ep["time_limit"], sensing_range=ep["sensing_range"],
+            robot_velocity=ep["robot_vel"][t], human_trajectories=ep["human_pos"][: t + 1],
+            human_velocities=ep["human_vel"][t], human_radii_history=ep["human_radius"][: t + 1],
+            human_visible=ep["visible"][t], human_predictions=ep["pred"][t],
+        ),
+        make_traj(ep["robot_pos"][: t + 1]),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeBatch:
+    """Episodes packed once for evaluation, reusable across candidates.
+
+    Pass the same batch to :meth:`SandboxPool.evaluate` for every candidate: each worker
+    receives it once (keyed by :attr:`key`) and keeps it.
+
+    Attributes:
+        episodes: packed episodes (see :func:`episode_arrays`).
+        key: unique id of this batch (workers cache batches by it).
+    """
+
+    episodes: tuple[Episode, ...]
+    key: str
+
+    @classmethod
+    def from_records(cls, records: Sequence[EpisodeRecord | Mapping[str, Any]]) -> "EpisodeBatch":
+        """Pack records (checked; a bad record raises ``ValueError`` naming its index)."""
+        if isinstance(records, EpisodeRecord):
+            records = [records]
+        eps = []
+        for i, r in enumerate(records):
+            try:
+                eps.append(episode_arrays(r))
+            except ValueError as e:
+                raise ValueError(f"episode {i}: {e}") from None
+        return cls(episodes=tuple(eps), key=uuid.uuid4().hex)
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def steps(self) -> list[int]:
+        """T of each episode."""
+        return [num_steps(e) for e in self.episodes]
+
+    @property
+    def total_steps(self) -> int:
+        """Total number of reward calls one evaluation makes."""
+        return int(sum(self.steps))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of array data held."""
+        return int(sum(v.nbytes for e in self.episodes for v in e.values()
+                       if isinstance(v, np.ndarray)))

@@ -1,0 +1,362 @@
+"""Running a validated candidate in the current process: restricted execution, wall-clock
+timers, output checks and exception -> :class:`CandidateError` translation.
+
+This is shared by the sandbox worker (:mod:`evonav.rewards._worker`), the in-process guard for
+RL training (:class:`evonav.rewards.sandbox.GuardedReward`) and the trusted in-process
+reference path. It is *not* a sandbox by itself: the OS limits of the worker process are.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from types import FunctionType, TracebackType
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from evonav.rewards.episodes import Episode, frame, num_steps
+from evonav.rewards.errors import CandidateError
+from evonav.rewards.namespace import CuratedModule, build_modules, candidate_globals
+from evonav.rewards.validate import validate_source
+
+CANDIDATE_FILENAME = "<candidate>"
+
+RewardFn = Callable[[Mapping[str, Any], np.ndarray], Any]
+
+
+class CallTimeout(BaseException):
+    """Raised inside a candidate by the timer when a call or an evaluation runs too long.
+
+    Derives from BaseException so ``except Exception`` in a candidate cannot swallow it (bare
+    ``except`` and ``except BaseException`` are rejected by the validator).
+    """
+
+
+def compile_candidate(source: str, func_name: str,
+                      modules: Mapping[str, CuratedModule] | None = None,
+                      timeout_s: float | None = None) -> FunctionType:
+    """Validate, compile and execute ``source`` in a fresh restricted namespace.
+
+    Args:
+        source: the candidate source (as extracted by the loader).
+        func_name: the reward function to return.
+        modules: curated modules to use (built fresh if None).
+        timeout_s: wall-clock limit for executing the module body (SIGALRM; main thread only).
+
+    Returns:
+        The candidate's reward function (a plain Python function).
+
+    Raises:
+        CandidateError: load-time kinds from the validator; ``exception`` / ``timeout`` /
+            ``memory`` if executing the module body fails; ``no_function`` if ``func_name`` is
+            not a function after execution.
+    """
+    validate_source(source)
+    try:
+        code = compile(source, CANDIDATE_FILENAME, "exec", dont_inherit=True)
+    except (SyntaxError, ValueError, RecursionError, MemoryError, OverflowError) as e:
+        raise CandidateError("syntax", f"source does not compile: {type(e).__name__}: {e}") from None
+    g = candidate_globals(modules)
+    timer = OneShotTimer(timeout_s, f"executing the module body (imports and constants) took "
+                         f"longer than {timeout_s:g} s") if timeout_s else None
+    try:
+        if timer is not None:
+            timer.arm()
+        try:
+            exec(code, g)
+        finally:
+            if timer is not None:
+                timer.uninstall()
+    except CallTimeout as e:
+        raise CandidateError("timeout", str(e) or "executing the module body took too long"
+                             ) from None
+    except BaseException as e:  # noqa: BLE001 - everything a candidate raises is reported
+        raise error_from_exception(e, source, "while executing the module body") from None
+    fn = g.get(func_name)
+    if not isinstance(fn, FunctionType):
+        raise CandidateError("no_function", f"'{func_name}' is not a function after executing the "
+                                            "source")
+    return fn
+
+
+# ---------------------------------------------------------------------------------- output
+_FAST_TYPES = (float, np.float64)
+
+
+def describe(value: Any) -> str:
+    """A short description of a returned value for error messages."""
+    if isinstance(value, np.ndarray):
+        return f"a numpy array of shape {value.shape} and dtype {value.dtype}"
+    if value is None:
+        return "None"
+    r = repr(value)
+    if len(r) > 40:
+        r = r[:37] + "..."
+    return f"{type(value).__name__} {r}"
+
+
+def check_output(value: Any, max_abs: float) -> float:
+    """Check one returned reward and convert it to ``float``.
+
+    Accepted: Python ``int`` / ``float``, NumPy integer / floating scalars and 0-d real arrays
+    (what ``np.where`` on scalars returns). Rejected: ``bool`` (and ``np.bool_``), complex,
+    arrays with ``ndim >= 1`` (even of size 1), ``None``, strings and everything else.
+
+    Raises:
+        CandidateError: ``wrong_type``, ``non_finite`` (NaN / inf) or ``magnitude``
+            (``abs(value) > max_abs``). Nothing is clipped.
+    """
+    t = type(value)
+    if t in _FAST_TYPES and -max_abs <= value <= max_abs:
+        return float(value)
+    if t is bool or isinstance(value, np.bool_):
+        raise CandidateError("wrong_type", f"returned a bool ({value}); return a float")
+    if isinstance(value, np.ndarray):
+        if value.ndim != 0 or value.dtype.kind not in "iuf":
+            raise CandidateError("wrong_type", f"returned {describe(value)}; return one float "
+                                               "(e.g. float(x.sum()))")
+        value = value[()]
+    if isinstance(value, (int, np.integer)):
+        try:
+            x = float(value)
+        except OverflowError:
+            raise CandidateError("magnitude", f"returned an integer too large for a float "
+                                              f"(>{max_abs:g})") from None
+    elif isinstance(value, (float, np.floating)):
+        x = float(value)
+    else:
+        raise CandidateError("wrong_type", f"returned {describe(value)}; return one float")
+    if not math.isfinite(x):
+        raise CandidateError("non_finite", f"returned {x}; the reward must be finite")
+    if abs(x) > max_abs:
+        raise CandidateError("magnitude", f"returned {x:.6g}; |reward| must be <= {max_abs:g}")
+    return x
+
+
+# ---------------------------------------------------------------------------------- errors
+def _candidate_frames(tb: TracebackType | None) -> list[tuple[int, str]]:
+    frames = []
+    while tb is not None:
+        co = tb.tb_frame.f_code
+        if co.co_filename == CANDIDATE_FILENAME:
+            frames.append((tb.tb_lineno, co.co_name))
+        tb = tb.tb_next
+    return frames
+
+
+def _exc_text(e: BaseException) -> str:
+    msg = str(e)
+    return f"{type(e).__name__}: {msg}" if msg else type(e).__name__
+
+
+def error_from_exception(e: BaseException, source: str, where: str = "") -> CandidateError:
+    """Translate an exception raised while running a candidate into a :class:`CandidateError`.
+
+    The message names the deepest line of the candidate's own source that was running (if
+    any) and ``where`` (e.g. ``"episode 3, step 17"``); the detail is a traceback restricted to
+    the candidate's lines (long recursions are shortened).
+    """
+    if isinstance(e, CandidateError):
+        return e
+    frames = _candidate_frames(e.__traceback__)
+    lines = source.splitlines()
+    loc = f"line {frames[-1][0]}: " if frames else ""
+    suffix = f" ({where})" if where else ""
+    if isinstance(e, CallTimeout):
+        kind, text = "timeout", str(e) or "time limit exceeded"
+    elif isinstance(e, MemoryError):
+        kind, text = "memory", "MemoryError: the candidate ran out of its memory allowance"
+    else:
+        kind, text = "exception", _exc_text(e)
+    shown = frames if len(frames) <= 8 else frames[:3] + [(-1, "")] + frames[-3:]
+    detail = ["Traceback (candidate lines only, most recent call last):"]
+    for ln, fname in shown:
+        if ln < 0:
+            detail.append(f"  ... {len(frames) - 6} more frames ...")
+            continue
+        detail.append(f"  line {ln}, in {fname}")
+        if 1 <= ln <= len(lines):
+            detail.append("    " + lines[ln - 1].strip())
+    detail.append(text + suffix)
+    return CandidateError(kind, f"{loc}{text}{suffix}", "\n".join(detail))
+
+
+# ---------------------------------------------------------------------------------- timers
+class OneShotTimer:
+    """Per-call wall-clock limit with ``signal.setitimer(ITIMER_REAL)`` (one-shot).
+
+    ``arm()`` before the call, ``disarm()`` after; when the time runs out :class:`CallTimeout`
+    is raised inside whatever Python code is running. The SIGALRM handler is installed on the
+    first ``arm()`` and stays until :meth:`uninstall` (which restores the previous handler), so
+    a use costs two ``setitimer`` system calls (~1 us). Only usable in the main thread.
+    """
+
+    def __init__(self, timeout_s: float, message: str | None = None) -> None:
+        if not timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+        self.timeout_s = float(timeout_s)
+        self.message = message or f"a single reward call took longer than {timeout_s:g} s"
+        self._old: Any = None
+        self._installed = False
+        self._armed = False
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self._armed:
+            self._armed = False
+            raise CallTimeout(self.message)
+
+    def install(self) -> None:
+        if not self._installed:
+            self._old = signal.signal(signal.SIGALRM, self._handler)
+            self._installed = True
+
+    def uninstall(self) -> None:
+        self.disarm()
+        if self._installed:
+            signal.signal(signal.SIGALRM, self._old if self._old is not None else signal.SIG_DFL)
+            self._installed = False
+            self._old = None
+
+    def arm(self) -> None:
+        if not self._installed:
+            self.install()
+        self._armed = True
+        signal.setitimer(signal.ITIMER_REAL, self.timeout_s)
+
+    def disarm(self) -> None:
+        self._armed = False
+        signal.setitimer(signal.ITIMER_REAL, 0)
+
+
+class TickTimer:
+    """Per-call and per-evaluation wall-clock limits with a periodic SIGALRM tick.
+
+    Cheaper than :class:`OneShotTimer` for many short calls: the caller only writes
+    ``timer.call_start = time.perf_counter()`` before each call (and ``None`` after); a handler
+    that runs every ``tick_s`` raises :class:`CallTimeout` when the current call or the whole
+    evaluation is over its limit. Meant for the sandbox worker, whose main thread is ours.
+    """
+
+    def __init__(self, call_timeout_s: float, eval_timeout_s: float) -> None:
+        self.call_timeout_s = float(call_timeout_s)
+        self.eval_timeout_s = float(eval_timeout_s)
+        self.tick_s = max(0.005, min(0.05, self.call_timeout_s / 4))
+        self.call_start: float | None = None
+        self.phase = "a single reward call"
+        self._end = 0.0
+        self._armed = False
+        self._old: Any = None
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if not self._armed:
+            return
+        now = time.perf_counter()
+        cs = self.call_start
+        if cs is not None and now - cs > self.call_timeout_s:
+            self._armed = False
+            raise CallTimeout(f"{self.phase} took longer than {self.call_timeout_s:g} s")
+        if now > self._end:
+            self._armed = False
+            raise CallTimeout(f"the evaluation took longer than its budget of "
+                              f"{self.eval_timeout_s:g} s")
+
+    def __enter__(self) -> "TickTimer":
+        self._old = signal.signal(signal.SIGALRM, self._handler)
+        self._end = time.perf_counter() + self.eval_timeout_s
+        self._armed = True
+        signal.setitimer(signal.ITIMER_REAL, self.tick_s, self.tick_s)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._armed = False
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        if self._old is not None:
+            signal.signal(signal.SIGALRM, self._old)
+            self._old = None
+
+
+def set_recursion_limit(limit: int) -> None:
+    """Lower the interpreter's recursion limit (deep recursion then fails as RecursionError)."""
+    sys.setrecursionlimit(limit)
+
+
+def default_modules() -> dict[str, CuratedModule]:
+    """Curated modules built once per process."""
+    global _MODULES
+    if _MODULES is None:
+        _MODULES = build_modules()
+    return _MODULES
+
+
+_MODULES: dict[str, CuratedModule] | None = None
+
+
+def run_episodes(fn: RewardFn, source: str, episodes: Sequence[Episode], max_abs: float,
+                 timer: TickTimer | None = None) -> tuple[list[np.ndarray], int]:
+    """Call ``fn`` on every frame (steps 1..T) of every packed episode.
+
+    Args:
+        fn: the candidate's reward function.
+        source: its source (for error messages).
+        episodes: packed episodes (:func:`evonav.rewards.episodes.episode_arrays`).
+        max_abs: largest accepted ``abs(reward)``.
+        timer: an *entered* :class:`TickTimer`, or None for no time limit.
+
+    Returns:
+        (per-episode reward arrays of shape (T,), number of calls made).
+
+    Raises:
+        CandidateError: the first failure (any run-time kind), naming episode and step.
+    """
+    out: list[np.ndarray] = []
+    calls = 0
+    i = t = 0
+    try:
+        for i, ep in enumerate(episodes):
+            n = num_steps(ep)
+            r = np.empty(n, dtype=np.float64)
+            for t in range(1, n + 1):
+                inst, traj = frame(ep, t)
+                if timer is not None:
+                    timer.call_start = time.perf_counter()
+                v = fn(inst, traj)
+                if timer is not None:
+                    timer.call_start = None
+                calls += 1
+                r[t - 1] = check_output(v, max_abs)
+            out.append(r)
+    except CandidateError as e:
+        raise CandidateError(e.kind, f"{e.message} (episode {i}, step {t})", e.detail) from None
+    except BaseException as e:  # noqa: BLE001
+        raise error_from_exception(e, source, f"episode {i}, step {t}") from None
+    finally:
+        if timer is not None:
+            timer.call_start = None
+    return out, calls
+
+
+def run_states(fn: RewardFn, source: str,
+               states: Sequence[tuple[Mapping[str, Any], np.ndarray]], max_abs: float,
+               timer: TickTimer | None = None) -> tuple[np.ndarray, int]:
+    """Like :func:`run_episodes` for a list of ready ``(inst, traj)`` pairs (the smoke test)."""
+    r = np.empty(len(states), dtype=np.float64)
+    j = 0
+    try:
+        for j, (inst, traj) in enumerate(states):
+            if timer is not None:
+                timer.call_start = time.perf_counter()
+            v = fn(inst, traj)
+            if timer is not None:
+                timer.call_start = None
+            r[j] = check_output(v, max_abs)
+    except CandidateError as e:
+        raise CandidateError(e.kind, f"{e.message} (sample state {j})", e.detail) from None
+    except BaseException as e:  # noqa: BLE001
+        raise error_from_exception(e, source, f"sample state {j}") from None
+    finally:
+        if timer is not None:
+            timer.call_start = None
+    return r, len(states)
