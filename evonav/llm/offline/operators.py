@@ -30,7 +30,7 @@ def describe(edit: Edit) -> str:
     if op == "reweight":
         return f"{edit['term']}.{edit['param']} {edit['from']:g} -> {edit['to']:g}"
     if op == "add":
-        ps = ", ".join(f"{k}={v:g}" for k, v in edit["params"].items())
+        ps = ", ".join(f"{k}={v:g}" for k, v in sorted(edit["params"].items()))
         return f"added {edit['term']} ({ps})"
     if op == "remove":
         return f"removed {edit['term']}"
