@@ -92,3 +92,78 @@ def test_eval_phase_config_keeps_the_rest():
     assert e.replace(compute_truth=False, danger_zone="circle") == cfg
     assert make_manifest("test", 3).seeds == (100_000, 100_001, 100_002)
     json.dumps(make_manifest("test", 3).to_dict())
+
+
+# ------------------------------------------------------------------ with the real simulator
+def test_real_rollout_is_deterministic_and_batch_independent():
+    cfg = SimConfig.preset("random", human_num=5)
+    seeds = make_manifest("test", 4)
+    a = evaluate_episodes("orca", seeds, cfg, batch_size=1, keep_records=True)
+    b = evaluate_episodes("orca", seeds, cfg, batch_size=3, chunk_size=2)
+    pd.testing.assert_frame_equal(a.episodes, b.episodes)
+    assert list(a.episodes["policy"]) == ["orca"] * 4 and set(a.episodes["H"]) == {5}
+    for r in a.records:  # the test phase really recorded the humans' true future
+        assert r.truth_future is not None and r.truth_future.shape[2] == cfg.predict_steps
+    # metrics assume truth_future[t, :, 0] is where the humans really are at state t + 1
+    # (except a human respawned in that step, which jumps)
+    for r in a.records:
+        moved = np.linalg.norm(r.human_pos[1:] - r.human_pos[:-1], axis=-1)
+        ok = moved < 1.0
+        err = np.linalg.norm(r.truth_future[:-1, :, 0] - r.human_pos[1:], axis=-1)
+        assert ok.mean() > 0.9 and err[ok].max() < 1e-9
+
+
+def _stage_params(tmp_path, **bc):
+    return {"preset": "test", "seed": 0, "sim": {"human_num": 20, "max_human_num": 20},
+            "eval": {"episodes": 3, "human_num": 5},
+            "baselines_classical": {"settings": ["random", "no_random"],
+                                    "policies": ["orca", "social_force"], "gifs": 0, **bc}}
+
+
+def test_stage_writes_tables_metrics_and_run_record(tmp_path):
+    from evonav.stages import baselines_classical as st
+
+    out = tmp_path / "deep" / "bc"
+    res = st.run(_stage_params(tmp_path), str(out))
+    for f in ("episodes.csv", "summary.csv", "summary.md", "metrics.json", "manifest.json",
+              "run.json"):
+        assert (out / f).is_file(), f
+    ep = pd.read_csv(out / "episodes.csv")
+    assert len(ep) == 3 * 2 * 2 and set(ep["H"]) == {5}
+    assert set(zip(ep["setting"], ep["policy"])) == {
+        ("random", "orca"), ("random", "social_force"), ("no_random", "orca"),
+        ("no_random", "social_force")}
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics == res["metrics"]
+    for pol in ("orca", "social_force"):
+        for s in ("random", "no_random"):
+            k = f"{pol}.{s}"
+            assert metrics[f"{k}.episodes"] == 3
+            assert metrics[f"{k}.SR"] + metrics[f"{k}.CR"] + metrics[f"{k}.TR"] == pytest.approx(1)
+    run = json.loads((out / "run.json").read_text())
+    assert run["status"] == "ok" and run["stage"] == "baselines_classical"
+    assert run["seeds"]["manifest"]["first"] == 100_000
+    assert res["gifs"] == []
+
+
+def test_stage_gif_and_bad_params(tmp_path):
+    from PIL import Image
+
+    from evonav.stages import baselines_classical as st
+
+    p = _stage_params(tmp_path, settings=["no_random"], policies=["social_force"], gifs=1)
+    p["eval"]["episodes"] = 1
+    res = st.run(p, str(tmp_path / "o"))
+    (gif,) = res["gifs"]
+    assert gif.endswith("social_force_no_random_seed100000.gif")
+    steps = int(pd.read_csv(tmp_path / "o" / "episodes.csv")["steps"].iloc[0])
+    assert Image.open(gif).n_frames == len(range(0, steps + 1, st.GIF_STRIDE)) + (steps % st.GIF_STRIDE != 0)
+    assert (tmp_path / "o" / "gifs" / "social_force_no_random_seed100000.png").is_file()
+    bad = _stage_params(tmp_path, policies=["dwa"])
+    with pytest.raises(ValueError, match="unknown"):
+        st.run(bad, str(tmp_path / "bad"))
+    bad = _stage_params(tmp_path)
+    bad["sim"]["speed_of_light"] = 1
+    with pytest.raises(ValueError, match="unknown SimConfig keys"):
+        st.run(bad, str(tmp_path / "bad"))
+    assert not (tmp_path / "bad").exists()  # rejected before anything is written

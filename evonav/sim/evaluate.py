@@ -56,7 +56,7 @@ def reset_starts(seeds: Sequence[int], sim_config: Any) -> list[np.ndarray]:
 def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_config: Any, *,
                       policy_name: str | None = None, batch_size: int = 16,
                       crowdnav_compat: bool = False, intrusion_dist: float = INTRUSION_DIST,
-                      keep_records: bool = False,
+                      keep_records: bool = False, chunk_size: int = 256,
                       on_record: Callable[[EpisodeRecord], None] | None = None,
                       run_episodes: Callable[..., list[EpisodeRecord]] | None = None) -> Evaluation:
     """Run ``policy`` on every seed and compute the metrics.
@@ -73,7 +73,10 @@ def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_conf
         crowdnav_compat: CrowdNav++'s path length (reset jump) and NT = time limit without
             successes (see :mod:`evonav.sim.metrics`).
         intrusion_dist: ITR / SD distance threshold (m, centre to centre).
-        keep_records: return the EpisodeRecords too (memory: ~100 kB per 200-step episode).
+        keep_records: return the EpisodeRecords too (memory: ~0.7 MB per 200-step episode
+            with 20 humans).
+        chunk_size: seeds handed to the rollout at a time; records of a finished chunk are
+            dropped after their metrics are taken (unless ``keep_records``), bounding memory.
         on_record: called with each record in manifest order (e.g. to render some of them).
         run_episodes: the rollout function (default :func:`evonav.sim.rollout.run_episodes`).
 
@@ -91,24 +94,34 @@ def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_conf
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     if run_episodes is None:
         from evonav.sim.rollout import run_episodes
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     cfg = eval_phase_config(sim_config)
-    records = run_episodes(policy, seed_list, cfg, batch_size=batch_size, record=True)
-    if len(records) != len(seed_list):
-        raise RuntimeError(f"rollout returned {len(records)} episodes for {len(seed_list)} seeds")
-    got = [int(r.seed) for r in records]
-    if got != seed_list:
-        raise RuntimeError("rollout returned episodes out of seed order")
-    name = policy_name or records[0].policy or type(policy).__name__
-    for r in records:
-        if policy_name or not r.policy:
-            r.policy = name
-        if on_record is not None:
-            on_record(r)
     next_starts = reset_starts(seed_list, cfg) if crowdnav_compat else None
-    df = episodes_table(records, intrusion_dist=intrusion_dist, crowdnav_compat=crowdnav_compat,
-                        next_starts=next_starts)
+    kept: list[EpisodeRecord] = []
+    tables: list[pd.DataFrame] = []
+    for lo in range(0, len(seed_list), chunk_size):
+        chunk = seed_list[lo:lo + chunk_size]
+        records = run_episodes(policy, chunk, cfg, batch_size=batch_size, record=True)
+        if len(records) != len(chunk):
+            raise RuntimeError(f"rollout returned {len(records)} episodes for {len(chunk)} seeds")
+        if [int(r.seed) for r in records] != chunk:
+            raise RuntimeError("rollout returned episodes out of seed order")
+        name = policy_name or records[0].policy or type(policy).__name__
+        for r in records:
+            if policy_name or not r.policy:
+                r.policy = name
+            if on_record is not None:
+                on_record(r)
+        tables.append(episodes_table(
+            records, intrusion_dist=intrusion_dist, crowdnav_compat=crowdnav_compat,
+            next_starts=None if next_starts is None else next_starts[lo:lo + chunk_size]))
+        if keep_records:
+            kept.extend(records)
+        del records
+    df = pd.concat(tables, ignore_index=True)
     summary = summarize(df, crowdnav_compat=crowdnav_compat)
-    return Evaluation(episodes=df, summary=summary, records=records if keep_records else [],
+    return Evaluation(episodes=df, summary=summary, records=kept,
                       config=cfg)
 
 

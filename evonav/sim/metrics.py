@@ -319,17 +319,19 @@ def format_summary(summary: pd.DataFrame, metrics: Sequence[str] = tuple(METRIC_
 
 
 def flat_metrics(summary: pd.DataFrame, by: Sequence[str] = ("policy", "setting"),
-                 metrics: Sequence[str] = tuple(METRIC_UNITS)) -> dict[str, float | None]:
-    """Flat ``{"<policy>.<setting>.<metric>": value}`` dict for ``dvc metrics show``.
+                 metrics: Sequence[str] = tuple(METRIC_UNITS)) -> dict[str, float | int | None]:
+    """Flat ``{"<policy>.<setting>.<metric>": value}`` dict for ``dvc metrics show`` (plus the
+    episode count as ``<policy>.<setting>.episodes``).
 
     NaN becomes None (JSON null). Group values are joined with ``.`` in the order of ``by``.
     """
-    out: dict[str, float | None] = {}
+    out: dict[str, float | int | None] = {}
     prefixes = [".".join(str(row[c]) for c in by) for _, row in summary.iterrows()]
     if len(set(prefixes)) != len(prefixes):
         raise ValueError(f"summary rows are not unique by {list(by)}; add a column to 'by'")
     for prefix, (_, row) in zip(prefixes, summary.iterrows()):
-        for m in (*metrics, "episodes"):
+        for m in metrics:
             v = float(row[m])
             out[f"{prefix}.{m}"] = v if math.isfinite(v) else None
+        out[f"{prefix}.episodes"] = int(row["episodes"])
     return out

@@ -128,7 +128,9 @@ def render_frame(record: EpisodeRecord, t: int, ax: Axes | None = None, *, trail
     intr_h, intr_k = _intruders(record, t, intrusion_dist)
     t0 = max(0, t - trail)
 
-    # trails
+    # the robot's whole path so far (faint), then recent trails
+    if t > 0:
+        dyn += ax.plot(rp[:t + 1, 0], rp[:t + 1, 1], color=ROBOT_COLOR, lw=0.6, alpha=0.3)
     if trail > 0 and t > 0:
         segs = [_trail_segments(np.asarray(record.human_pos[t0:t + 1, h], float)) for h in range(H)]
         segs = [s for s in segs if len(s)]
