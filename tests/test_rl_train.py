@@ -104,3 +104,37 @@ def test_config_errors(tmp_path) -> None:
     assert as_reward_spec("builtin:crowdnav") == RewardSpec()
     assert as_reward_spec("file:/x/cand_3.py").name == "cand_3"
     assert ALGO_PRESETS["ppo_paper"].rollout_steps == 480
+
+
+RAISES_LATER = '''
+def compute_reward(inst, traj):
+    if inst["step"] > 5:
+        return 1.0 / (inst["step"] - inst["step"])
+    return 0.0
+'''
+GOOD = '''
+import numpy as np
+def compute_reward(inst, traj):
+    return -float(np.linalg.norm(traj[-1] - inst["robot_goal"])) * 0.01
+'''
+
+
+def test_real_env_candidate_rewards(tmp_path) -> None:
+    """Candidates through the real loader, GuardedReward and simulator."""
+    from evonav.rl.train import RewardSpec
+    from evonav.sim.config import SimConfig
+
+    sim = SimConfig(human_num=5)
+    bad = train_candidate(RewardSpec(kind="candidate", name="bad", source=RAISES_LATER),
+                          FAST_A2C, "proxy_a2c", sim, 400, 0, tmp_path / "bad")
+    assert not bad.ok and bad.failure["kind"] == "exception"
+    assert "ZeroDivisionError" in bad.failure["message"]
+    assert 0 < bad.failure["env_steps"] < 400
+    syntax = train_candidate(RewardSpec(kind="candidate", name="syn", source="def compute_reward(:"),
+                             FAST_A2C, "proxy_a2c", sim, 400, 0, tmp_path / "syn")
+    assert not syntax.ok and syntax.failure["kind"] == "syntax" and syntax.env_steps == 0
+    good = train_candidate(RewardSpec(kind="candidate", name="good", source=GOOD,
+                                      limits={"call_timeout_s": 2.0}),
+                           FAST_A2C, "proxy_a2c", sim, 200, 0, tmp_path / "good")
+    assert good.ok, good.failure
+    assert good.curve

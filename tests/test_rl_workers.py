@@ -80,3 +80,30 @@ def test_ray_backend(tmp_path) -> None:
     out = run_trainings(tasks, backend="ray", checkpoint_dir=tmp_path / "ckpt",
                         env_factory=fake_env_factory, ray_num_cpus=1, ray_num_gpus=0)
     assert out["r1"].ok and out["r2"].failure["kind"] == "non_finite"
+
+
+GOOD = '''
+import numpy as np
+def compute_reward(inst, traj):
+    return -float(np.linalg.norm(traj[-1] - inst["robot_goal"])) * 0.01
+'''
+HOG = '''
+import numpy as np
+def compute_reward(inst, traj):
+    return float(np.ones(400_000_000).sum())
+'''
+
+
+def test_limits_hold_in_real_env_workers(tmp_path) -> None:
+    """Real simulator + sandboxed candidates in confined workers: the good one trains, the
+    memory hog fails with its typed failure, and the process limits were applied."""
+    def task(tid, src):
+        return TrainTask(task_id=tid, reward={"kind": "candidate", "name": tid, "source": src},
+                         algo=ALGO, policy="proxy_a2c", sim={"human_num": 5}, steps=200, seed=0,
+                         outdir=str(tmp_path / tid), options={"log_formats": ["csv"]})
+    out = run_trainings([task("good", GOOD), task("hog", HOG)], max_workers=2,
+                        limits={"memory_mb": 1024}, timeout_s=120)
+    assert out["good"].ok, out["good"].failure
+    assert "process_limits" in out["good"].extra
+    assert (tmp_path / "good" / "model.zip").is_file()
+    assert not out["hog"].ok and out["hog"].failure["kind"] == "memory", out["hog"].failure

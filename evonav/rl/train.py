@@ -394,6 +394,36 @@ def default_env_factory(sim_cfg: Any, num_envs: int, reward: Any, seed: int) -> 
     return CrowdNavVecEnv(num_envs, sim_cfg, reward=reward, seed=seed)
 
 
+#: Per-component bound (m/s) declared to SB3 for an env whose action space is unbounded.
+ACTION_BOUND = 10.0
+
+
+def finite_action_space(venv: Any, bound: float = ACTION_BOUND) -> Any:
+    """SB3 needs a finite Box; the simulator's is unbounded like CrowdNav++'s (the world clips
+    by norm to v_pref). Declare ``Box(-bound, bound)``: SB3 clips samples per component to it
+    before the env's norm clip, which with ``bound`` >> v_pref (1 m/s) changes no action in
+    practice. Spaces that are already finite are left alone."""
+    from gymnasium import spaces
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    sp = venv.action_space
+    if not isinstance(sp, spaces.Box) or (np.isfinite(sp.low).all() and np.isfinite(sp.high).all()):
+        return venv
+    box = spaces.Box(-bound, bound, sp.shape, np.float32)
+
+    class _FiniteActions(VecEnvWrapper):
+        def __init__(self, v: Any) -> None:
+            super().__init__(v, action_space=box)
+
+        def reset(self) -> Any:
+            return self.venv.reset()
+
+        def step_wait(self) -> Any:
+            return self.venv.step_wait()
+
+    return _FiniteActions(venv)
+
+
 def resolve_sim_config(sim_cfg: Any) -> Any:
     """``None`` -> default ``SimConfig``; dict -> ``SimConfig(**d)``; else passed through."""
     if sim_cfg is None or isinstance(sim_cfg, Mapping):
@@ -404,13 +434,12 @@ def resolve_sim_config(sim_cfg: Any) -> Any:
 
 
 def training_env_seed(seed: int) -> int:
-    """Scenario seed base of training run ``seed``: inside the training block of the seed
-    manifest, 1,000,000 apart per training seed so runs never share scenarios."""
-    from evonav.sim.manifest import train_seed
-
+    """The env's seed for training run ``seed``. The simulator draws each training episode's
+    scenario seed from ``SeedSequence(seed)`` inside the training block of the seed manifest,
+    so training never sees an evaluation scenario and distinct runs get distinct streams."""
     if seed < 0:
         raise ValueError(f"training seed must be >= 0, got {seed}")
-    return train_seed(int(seed) * 1_000_000)
+    return int(seed)
 
 
 def resolve_device(device: str) -> str:
@@ -440,6 +469,7 @@ def train_candidate(
     env_factory: EnvFactory | None = None,
     save_model: bool = True,
     curve_rows: int = 100,
+    process_limits: Any = None,
 ) -> TrainResult:
     """Train a fresh policy for ``steps`` env-steps with the reward ``reward_spec``.
 
@@ -457,6 +487,10 @@ def train_candidate(
     :param env_factory: builds the VecEnv (tests pass a fake); default :func:`default_env_factory`.
     :param save_model: write ``outdir/model.zip``.
     :param curve_rows: about how many rows the learning curve gets.
+    :param process_limits: reward-sandbox limits (``SandboxLimits`` or dict) to confine *this
+        process* with ``apply_process_limits`` once the env and model are built, just before
+        learning starts. Irreversible: only pass it in a dedicated worker process
+        (:mod:`evonav.rl.workers` does).
     :return: :class:`TrainResult`; a failing candidate gives ``ok=False`` and its ``failure``.
     :raises ValueError: on bad configuration (before any training starts).
     """
@@ -494,6 +528,7 @@ def train_candidate(
     model = None
     cb = _curve_callback(curve_rows, steps)
     env = None
+    reward: Any = None
     try:
         try:
             reward = build_reward(spec)
@@ -501,9 +536,11 @@ def train_candidate(
         except cand_errors as e:  # e.g. the candidate does not load / compile
             _set_failure(result, e, 0)
         else:
-            env = wrap_env_for_policy(VecMonitor(env), pcfg)
+            env = wrap_env_for_policy(VecMonitor(finite_action_space(env)), pcfg)
             model = build_model(acfg, pcfg, env, seed=int(seed), device=device)
             model.set_logger(configure(str(outdir / "sb3"), list(log_formats)))
+            if process_limits is not None:
+                result.extra["process_limits"] = _confine(process_limits)
             try:
                 model.learn(total_timesteps=steps, callback=cb, progress_bar=False)
             except cand_errors as e:
@@ -512,11 +549,13 @@ def train_candidate(
     finally:
         result.wall_s = round(time.perf_counter() - t0, 3)
         result.cpu_s = round(time.process_time() - c0, 3)
-        if env is not None:
-            try:
-                env.close()
-            except Exception:  # pragma: no cover - closing must not hide the real outcome
-                pass
+        for obj in (env, reward):
+            close = getattr(obj, "close", None)
+            if callable(close):
+                try:
+                    close()
+                except Exception:  # pragma: no cover - closing must not hide the real outcome
+                    pass
     if model is not None:
         if cb._eps or not cb.rows:
             cb.flush()
@@ -532,6 +571,24 @@ def train_candidate(
 
     write_json(outdir / "train_result.json", result.to_dict())
     return result
+
+
+#: Files a confined training process may still write (model.zip, CSVs, TensorBoard events), MiB.
+TRAIN_FSIZE_MB = 2048.0
+
+
+def _confine(limits: Any) -> dict[str, Any]:
+    """Apply the sandbox's process limits to this (worker) process; returns what was applied.
+    Training keeps root (it writes its run folder), its thread pools and some spare file
+    descriptors; files are capped at :data:`TRAIN_FSIZE_MB`."""
+    from evonav.rewards.sandbox import apply_process_limits
+
+    rep = apply_process_limits(limits, drop_privileges=False, allow_threads=True, spare_fds=64,
+                               fsize_mb=TRAIN_FSIZE_MB)
+    try:
+        return asdict(rep)
+    except TypeError:
+        return {"report": repr(rep)}
 
 
 def _set_failure(result: TrainResult, err: BaseException, env_steps: int) -> None:

@@ -1,8 +1,8 @@
 """Run several trainings in parallel: a local process pool (default) or Ray (opt-in).
 
 Each training runs in its own fresh worker process (``forkserver`` or ``spawn`` start method), so
-the reward sandbox's process limits (``apply_process_limits``) hold for that whole training and
-die with it, and a crashing or runaway training takes only itself down. Results come back per
+the reward sandbox's process limits (``apply_process_limits``, applied once the env and model
+are built) hold for the whole learning loop and die with it, and a crashing or runaway training takes only itself down. Results come back per
 task; failures are :class:`~evonav.rl.train.TrainResult` objects with ``ok=False`` and a
 ``failure`` dict (``kind`` is the candidate's error kind, or ``"crash"`` / ``"timeout"`` /
 ``"internal"`` for the worker itself).
@@ -136,13 +136,10 @@ def _child_main(task: TrainTask, result_file: str, limits: Any, torch_threads: i
     """Body of a worker process: limits, training, result file. Never raises."""
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        if limits is not None:
-            from evonav.rewards.sandbox import apply_process_limits
-
-            apply_process_limits(limits)
         res = train_candidate(task.reward, task.algo, task.policy, task.sim, task.steps,
                               task.seed, task.outdir, torch_threads=torch_threads,
-                              env_factory=env_factory, **dict(task.options))
+                              env_factory=env_factory, process_limits=limits,
+                              **dict(task.options))
     except BaseException as e:  # noqa: BLE001 - the worker reports everything
         res = TrainResult.failed("internal", f"{type(e).__name__}: {e}", **_result_meta(task))
         res.failure["detail"] = traceback.format_exc()[-4000:]
@@ -210,7 +207,8 @@ def run_trainings(
     :param backend: "process" (local pool of fresh worker processes) or "ray".
     :param max_workers: concurrent trainings (process backend).
     :param checkpoint_dir: where finished results are stored / reused (None: no checkpoints).
-    :param limits: reward-sandbox limits applied to each worker process (``apply_process_limits``).
+    :param limits: reward-sandbox limits (``SandboxLimits`` or dict); each worker process confines
+        itself with ``apply_process_limits`` once its env and model are built, before learning.
     :param torch_threads: ``torch.set_num_threads`` in each worker.
     :param env_factory: picklable (module-level) env factory for ``train_candidate``.
     :param timeout_s: wall-clock limit per training; past it the worker is killed and the task
