@@ -15,7 +15,9 @@ Evaluates the classical robot policies (Social Force, ORCA) in both settings (``
 
 Params read: ``eval.episodes`` (E), ``eval.human_num`` (H), ``baselines_classical.gifs``,
 ``baselines_classical.settings`` (default both), ``baselines_classical.policies`` (default
-``[orca, social_force]``), ``baselines_classical.batch_size`` (default 16), ``sim`` (overrides
+``[orca, social_force]``), ``baselines_classical.batch_size`` (default 16),
+``baselines_classical.crowdnav_compat`` (default false: CrowdNav++'s path length with the reset
+jump and NT = time limit without successes), ``sim`` (overrides
 for :meth:`SimConfig.from_dict` on top of the setting preset; ``eval.human_num`` wins over
 ``sim.human_num``).
 """
@@ -87,6 +89,7 @@ def run(params: dict, outdir: str) -> dict:
     settings = list(_get(params, STAGE, "settings", DEFAULT_SETTINGS))
     policy_names = list(_get(params, STAGE, "policies", DEFAULT_POLICIES))
     batch_size = int(_get(params, STAGE, "batch_size", 16))
+    compat = bool(_get(params, STAGE, "crowdnav_compat", False))
     if n_ep < 1:
         raise ValueError(f"eval.episodes must be >= 1, got {n_ep}")
     if not 0 <= n_gif <= n_ep:
@@ -120,13 +123,14 @@ def run(params: dict, outdir: str) -> dict:
                         save_frame(rec, -1, base.with_suffix(".png"), dpi=80)
 
                 ev = evaluate_episodes(make_policy(name), manifest, cfg, policy_name=name,
-                                       batch_size=batch_size, on_record=keep)
+                                       batch_size=batch_size, on_record=keep,
+                                       crowdnav_compat=compat)
                 tables.append(ev.episodes)
                 s = ev.summary.iloc[0]
                 run.log("%s/%s: SR %.3f CR %.3f TR %.3f", name, setting, s["SR"], s["CR"],
                         s["TR"])
         episodes = pd.concat(tables, ignore_index=True)
-        summary = summarize(episodes)
+        summary = summarize(episodes, crowdnav_compat=compat)
         metrics = flat_metrics(summary)
         files = {
             "episodes": out / "episodes.csv",
