@@ -92,3 +92,45 @@ def test_episode_independent_of_batch_position_and_size():
         np.testing.assert_array_equal(a[s], b[s])
     np.testing.assert_array_equal(a[12], c[12])
     assert w3.num_goal_changes.sum() > 0
+
+
+def _crowdnav_reference(seed: int, cfg: SimConfig):
+    """CrowdNav++'s reset draws, written against numpy's legacy API the way its code calls it
+    (np.random.seed; uniform(-6, 6, 4) until >= 8 apart; randint(20, 21); per human: neighbour
+    range U(5,10) in the Agent constructor, v_pref, radius, then angle / noise tries)."""
+    rs = np.random.RandomState(seed)
+    while True:
+        px, py, gx, gy = rs.uniform(-cfg.arena_size, cfg.arena_size, 4)
+        if np.linalg.norm([px - gx, py - gy]) >= 8:
+            break
+    rs.randint(low=cfg.human_num, high=cfg.human_num + 1)
+    agents = [(px, py, gx, gy, 0.3)]
+    humans = []
+    for _ in range(cfg.human_num):
+        rs.uniform(5, 10)
+        v_pref = rs.uniform(0.5, 1.5)
+        radius = rs.uniform(0.3, 0.5)
+        while True:
+            angle = rs.random() * np.pi * 2
+            hx = cfg.circle_radius * np.cos(angle) + rs.uniform(0, 1) * 2
+            hy = cfg.circle_radius * np.sin(angle) + rs.uniform(0, 1) * 2
+            if not any(np.linalg.norm((hx - a[0], hy - a[1])) < radius + a[4] + 0.25 or
+                       np.linalg.norm((hx - a[2], hy - a[3])) < radius + a[4] + 0.25
+                       for a in agents):
+                break
+        agents.append((hx, hy, -hx, -hy, radius))
+        humans.append((hx, hy, radius, v_pref))
+    return np.array([px, py, gx, gy]), np.array(humans), rs.random()
+
+
+def test_stream_reproduces_crowdnav_draw_order():
+    cfg = SimConfig()
+    for seed in (1425, 1427, 2425):
+        robot, humans, next_u = _crowdnav_reference(seed, cfg)
+        rng = episode_rng(seed)
+        s = initial_scene(rng, cfg)
+        np.testing.assert_array_equal(np.concatenate([s.robot_start, s.robot_goal]), robot)
+        np.testing.assert_array_equal(s.pos, humans[:, :2])
+        np.testing.assert_array_equal(s.radius, humans[:, 2])
+        np.testing.assert_array_equal(s.v_pref, humans[:, 3])
+        assert rng.next() == next_u    # the stream continues exactly where CrowdNav++'s would

@@ -4,7 +4,7 @@ composable wrappers (noise, speed scaling) for dataset collection.
 Protocol (:class:`RobotPolicy`): ``act(world) -> (B, 2)`` robot velocity commands (m/s) for every
 env of the :class:`World` (rows of inactive envs are ignored), ``reset(world, env_ids)`` after
 those envs started new episodes, and a ``name``. Policies see only what the robot senses (the
-visible humans); per-env randomness must come from ``world.policy_rngs[i]`` so that an episode
+visible humans); per-env randomness must come from ``world.policy_rng(i)`` so that an episode
 depends on its seed only.
 """
 
@@ -179,7 +179,7 @@ class SocialForcePolicy:
 
 class NoisyPolicy:
     """Adds Gaussian noise N(0, std^2) per component to another policy's command (drawn from each
-    env's ``world.policy_rngs[i]``, so reproducible per seed)."""
+    env's ``world.policy_rng(i)``, so reproducible per seed)."""
 
     def __init__(self, base: RobotPolicy, std: float) -> None:
         if std < 0:
@@ -194,7 +194,7 @@ class NoisyPolicy:
     def act(self, world: World) -> np.ndarray:
         a = np.array(self.base.act(world), dtype=np.float64)
         for i in np.nonzero(world.active)[0].tolist():
-            a[i] += world.policy_rngs[i].normal(0.0, self.std, 2)
+            a[i] += world.policy_rng(i).normal(0.0, self.std, 2)
         return a
 
 

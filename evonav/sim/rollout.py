@@ -1,7 +1,7 @@
 """Run a robot policy over a list of scenario seeds and return the episodes as records.
 
 ``run_episodes(policy, seeds, config)`` is deterministic for a given seed list and independent of
-``batch_size``: each episode depends only on its seed (scenario stream and ``policy_rngs`` are
+``batch_size``: each episode depends only on its seed (scenario stream and ``policy_rng(i)`` are
 per env), and records come back in seed order.
 """
 

@@ -1,13 +1,16 @@
 """CrowdNav++ circle-crossing scenarios, drawn from one random stream per episode.
 
 Every random number of an episode (robot start/goal, initial humans, mid-episode goal changes and
-end-goal respawns) comes from that episode's own ``numpy.random.RandomState(seed)``, drawn in
-CrowdNav++'s order (``crowd_sim_var_num.py`` / ``crowd_sim.py``): so an episode depends only on its
-seed, never on its batch position or on other envs, and the initial scene is the one CrowdNav++
-draws after ``np.random.seed(seed)`` (its randomness also lives in numpy's legacy global stream).
+end-goal respawns) comes from that episode's own stream, drawn in CrowdNav++'s order
+(``crowd_sim_var_num.py`` / ``crowd_sim.py``). An episode therefore depends only on its seed,
+never on its batch position or on other envs.
 
-The functions here are plain per-episode Python (they run once per reset, every 20 steps and on the
-rare respawn); the per-step physics lives in :mod:`evonav.sim.world`.
+The stream is numpy's legacy Mersenne Twister seeded like ``np.random.seed(seed)`` (CrowdNav++'s
+randomness lives in that global stream). Every draw CrowdNav++ makes is a uniform double
+(``uniform(lo, hi) = lo + (hi - lo) * u``, ``random() = u``), so :class:`EpisodeStream` hands out
+the same doubles from a pre-drawn buffer, and the rejection loops run in numba on that buffer.
+The initial scene is the one CrowdNav++ builds after ``np.random.seed(seed)`` (by code reading;
+not run against CrowdNav++ itself).
 """
 
 from __future__ import annotations
@@ -20,9 +23,52 @@ from numba import njit
 
 from .config import SimConfig
 
+_CHUNK = 512
+
 
 class ScenarioError(RuntimeError):
     """Raised when rejection sampling cannot place a human (the arena is too crowded)."""
+
+
+class EpisodeStream:
+    """The uniform doubles of one episode, in order (legacy ``RandomState(seed)`` stream).
+
+    Reuse one object per env slot and call :meth:`seed` per episode (re-seeding costs ~2 us,
+    constructing a ``RandomState`` ~150 us).
+    """
+
+    def __init__(self, seed: int | None = None) -> None:
+        self._rs = np.random.RandomState(0)
+        self.buf = np.empty(0)
+        self.pos = 0
+        if seed is not None:
+            self.seed(seed)
+
+    def seed(self, seed: int) -> "EpisodeStream":
+        seed = int(seed)
+        if not 0 <= seed < 2**32:
+            raise ValueError(f"episode seed must be in [0, 2**32), got {seed}")
+        self._rs.seed(seed)
+        self.buf = self._rs.random_sample(_CHUNK)
+        self.pos = 0
+        return self
+
+    def grow(self, n: int = _CHUNK) -> None:
+        """Append at least ``n`` more doubles (the unread part is kept)."""
+        self.buf = np.concatenate([self.buf[self.pos:], self._rs.random_sample(max(n, _CHUNK))])
+        self.pos = 0
+
+    def next(self) -> float:
+        """The next double in [0, 1)."""
+        if self.pos >= self.buf.shape[0]:
+            self.grow()
+        v = self.buf[self.pos]
+        self.pos += 1
+        return float(v)
+
+    def uniform(self, lo: float, hi: float) -> float:
+        """``np.random.uniform(lo, hi)``: lo + (hi - lo) * u."""
+        return lo + (hi - lo) * self.next()
 
 
 @dataclass
@@ -40,35 +86,32 @@ class NewHuman:
     neighbor_dist_draw: float | None
 
 
-def episode_rng(seed: int) -> np.random.RandomState:
+def episode_rng(seed: int) -> EpisodeStream:
     """The random stream of the episode with this seed (0 <= seed < 2**32)."""
-    seed = int(seed)
-    if not 0 <= seed < 2**32:
-        raise ValueError(f"episode seed must be in [0, 2**32), got {seed}")
-    return np.random.RandomState(seed)
+    return EpisodeStream(seed)
 
 
-def sample_robot(rng: np.random.RandomState, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Robot start and goal ~ U(-a, a)^2 each, redrawn until ``||start - goal|| >= 8``.
-
-    Returns (start (2,), goal (2,)) in metres."""
+def sample_robot(rng: EpisodeStream, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Robot start and goal ~ U(-a, a)^2 each (px, py, gx, gy), redrawn until
+    ``||start - goal|| >= 8``. Returns (start (2,), goal (2,)) in metres."""
     a = cfg.arena_size
     for _ in range(cfg.max_spawn_tries):
-        px, py, gx, gy = rng.uniform(-a, a, 4)
+        px, py, gx, gy = (rng.uniform(-a, a) for _ in range(4))
         if math.hypot(px - gx, py - gy) >= cfg.min_start_goal_dist:
             return np.array([px, py]), np.array([gx, gy])
     raise ScenarioError("could not place the robot start/goal")
 
 
 @njit(cache=True)
-def _clear(x, y, r, robot_pos, robot_goal, robot_radius, pos, goal, radius, margin, skip):
-    """True if (x, y) is at least r + r_other + margin from every agent's position and goal."""
+def _clear(x, y, r, robot_pos, robot_goal, robot_radius, pos, goal, radius, n, margin, skip):
+    """True if (x, y) is at least r + r_other + margin from every agent's position and goal
+    (robot and the first ``n`` humans except ``skip``)."""
     md = r + robot_radius + margin
     if math.hypot(x - robot_pos[0], y - robot_pos[1]) < md:
         return False
     if math.hypot(x - robot_goal[0], y - robot_goal[1]) < md:
         return False
-    for j in range(pos.shape[0]):
+    for j in range(n):
         if j == skip:
             continue
         md = r + radius[j] + margin
@@ -79,7 +122,49 @@ def _clear(x, y, r, robot_pos, robot_goal, robot_radius, pos, goal, radius, marg
     return True
 
 
-def sample_human(rng: np.random.RandomState, cfg: SimConfig, robot_pos: np.ndarray,
+@njit(cache=True)
+def _circle_point(buf, start, r, rc, spawn, noise, robot_pos, robot_goal, robot_radius, pos,
+                  goal, radius, n, margin, skip, max_tries):
+    """Rejection-sample a point near the circle from ``buf[start:]``.
+
+    spawn: x = rc cos(2 pi u1) + noise * u2 (one-sided, y likewise with u3); else (goal change)
+    x = rc cos(2 pi u1) + (u2 - 0.5) * noise. Returns (next index, x, y, status) with status 1 =
+    found, 0 = max_tries exhausted, -1 = buffer too short (caller grows it and retries)."""
+    p = start
+    for _ in range(max_tries):
+        if p + 3 > buf.shape[0]:
+            return start, 0.0, 0.0, -1
+        angle = buf[p] * math.pi * 2
+        if spawn:
+            nx = buf[p + 1] * noise
+            ny = buf[p + 2] * noise
+        else:
+            nx = (buf[p + 1] - 0.5) * noise
+            ny = (buf[p + 2] - 0.5) * noise
+        p += 3
+        x = rc * math.cos(angle) + nx
+        y = rc * math.sin(angle) + ny
+        if _clear(x, y, r, robot_pos, robot_goal, robot_radius, pos, goal, radius, n, margin, skip):
+            return p, x, y, 1
+    return p, 0.0, 0.0, 0
+
+
+def _point(rng: EpisodeStream, cfg: SimConfig, r: float, spawn: bool, noise: float,
+           robot_pos, robot_goal, pos, goal, radius, n: int, skip: int) -> tuple[float, float]:
+    while True:
+        p, x, y, st = _circle_point(rng.buf, rng.pos, r, cfg.circle_radius, spawn, noise,
+                                    robot_pos, robot_goal, cfg.robot_radius, pos, goal, radius,
+                                    n, cfg.discomfort_dist, skip, cfg.max_spawn_tries)
+        if st == -1:
+            rng.grow(3 * cfg.max_spawn_tries if rng.buf.shape[0] > 8 * _CHUNK else 4 * _CHUNK)
+            continue
+        rng.pos = p
+        if st == 0:
+            raise ScenarioError(f"could not place a point after {cfg.max_spawn_tries} tries")
+        return x, y
+
+
+def sample_human(rng: EpisodeStream, cfg: SimConfig, robot_pos: np.ndarray,
                  robot_goal: np.ndarray, pos: np.ndarray, goal: np.ndarray,
                  radius: np.ndarray) -> NewHuman:
     """A new circle-crossing human, rejected against the robot and the humans given.
@@ -91,26 +176,18 @@ def sample_human(rng: np.random.RandomState, cfg: SimConfig, robot_pos: np.ndarr
     """
     nd = None
     if cfg.randomize_attributes:
-        nd = float(rng.uniform(*cfg.orca_neighbor_dist_range))
-        v_pref = float(rng.uniform(*cfg.human_v_pref_range))
-        r = float(rng.uniform(*cfg.human_radius_range))
+        nd = rng.uniform(*cfg.orca_neighbor_dist_range)
+        v_pref = rng.uniform(*cfg.human_v_pref_range)
+        r = rng.uniform(*cfg.human_radius_range)
     else:
         v_pref = cfg.human_v_pref
         r = cfg.human_radius
-    rc = cfg.circle_radius
-    for _ in range(cfg.max_spawn_tries):
-        angle = rng.random_sample() * math.pi * 2
-        nx = rng.uniform(0, 1) * cfg.spawn_noise
-        ny = rng.uniform(0, 1) * cfg.spawn_noise
-        x = rc * math.cos(angle) + nx
-        y = rc * math.sin(angle) + ny
-        if _clear(x, y, r, robot_pos, robot_goal, cfg.robot_radius, pos, goal, radius,
-                  cfg.discomfort_dist, -1):
-            return NewHuman(np.array([x, y]), np.array([-x, -y]), r, v_pref, nd)
-    raise ScenarioError(f"could not place a human after {cfg.max_spawn_tries} tries")
+    x, y = _point(rng, cfg, r, True, cfg.spawn_noise, robot_pos, robot_goal, pos, goal, radius,
+                  pos.shape[0], -1)
+    return NewHuman(np.array([x, y]), np.array([-x, -y]), r, v_pref, nd)
 
 
-def sample_new_goal(rng: np.random.RandomState, cfg: SimConfig, i: int, robot_pos: np.ndarray,
+def sample_new_goal(rng: EpisodeStream, cfg: SimConfig, i: int, robot_pos: np.ndarray,
                     robot_goal: np.ndarray, pos: np.ndarray, goal: np.ndarray,
                     radius: np.ndarray, v_pref: np.ndarray) -> np.ndarray:
     """A random new goal for human ``i`` (CrowdNav++ ``update_human_goals_randomly``).
@@ -119,20 +196,12 @@ def sample_new_goal(rng: np.random.RandomState, cfg: SimConfig, i: int, robot_po
     if within r_i + r_other + discomfort_dist of the robot's or another human's position or goal.
     Returns the goal (2,)."""
     vp = 1.0 if v_pref[i] == 0 else float(v_pref[i])
-    rc = cfg.circle_radius
-    for _ in range(cfg.max_spawn_tries):
-        angle = rng.random_sample() * math.pi * 2
-        gxn = (rng.random_sample() - 0.5) * vp
-        gyn = (rng.random_sample() - 0.5) * vp
-        gx = rc * math.cos(angle) + gxn
-        gy = rc * math.sin(angle) + gyn
-        if _clear(gx, gy, float(radius[i]), robot_pos, robot_goal, cfg.robot_radius, pos, goal,
-                  radius, cfg.discomfort_dist, skip=i):
-            return np.array([gx, gy])
-    raise ScenarioError(f"could not place a new goal for human {i}")
+    x, y = _point(rng, cfg, float(radius[i]), False, vp, robot_pos, robot_goal, pos, goal, radius,
+                  pos.shape[0], i)
+    return np.array([x, y])
 
 
-def goal_changes(rng: np.random.RandomState, cfg: SimConfig, robot_pos: np.ndarray,
+def goal_changes(rng: EpisodeStream, cfg: SimConfig, robot_pos: np.ndarray,
                  robot_goal: np.ndarray, pos: np.ndarray, goal: np.ndarray, radius: np.ndarray,
                  v_pref: np.ndarray) -> list[int]:
     """Random goal changes of one env, in place on ``goal`` (H, 2): each human in index order
@@ -141,7 +210,7 @@ def goal_changes(rng: np.random.RandomState, cfg: SimConfig, robot_pos: np.ndarr
     for i in range(pos.shape[0]):
         if v_pref[i] == 0:
             continue
-        if rng.random_sample() <= cfg.goal_change_chance:
+        if rng.next() <= cfg.goal_change_chance:
             goal[i] = sample_new_goal(rng, cfg, i, robot_pos, robot_goal, pos, goal, radius, v_pref)
             changed.append(i)
     return changed
@@ -161,7 +230,7 @@ class InitialScene:
     nd_draws: np.ndarray
 
 
-def initial_scene(rng: np.random.RandomState, cfg: SimConfig) -> InitialScene:
+def initial_scene(rng: EpisodeStream, cfg: SimConfig) -> InitialScene:
     """Robot, then ``cfg.human_num`` humans one after the other (each rejected against the robot
     and the humans generated before it)."""
     start, rgoal = sample_robot(rng, cfg)
@@ -172,8 +241,15 @@ def initial_scene(rng: np.random.RandomState, cfg: SimConfig) -> InitialScene:
     v_pref = np.zeros(h)
     nd = np.full(h, np.nan)
     for i in range(h):
-        nh = sample_human(rng, cfg, start, rgoal, pos[:i], goal[:i], radius[:i])
-        pos[i], goal[i], radius[i], v_pref[i] = nh.pos, nh.goal, nh.radius, nh.v_pref
-        if nh.neighbor_dist_draw is not None:
-            nd[i] = nh.neighbor_dist_draw
+        if cfg.randomize_attributes:
+            nd[i] = rng.uniform(*cfg.orca_neighbor_dist_range)
+            v_pref[i] = rng.uniform(*cfg.human_v_pref_range)
+            radius[i] = rng.uniform(*cfg.human_radius_range)
+        else:
+            v_pref[i] = cfg.human_v_pref
+            radius[i] = cfg.human_radius
+        x, y = _point(rng, cfg, float(radius[i]), True, cfg.spawn_noise, start, rgoal, pos, goal,
+                      radius, i, -1)
+        pos[i] = x, y
+        goal[i] = -x, -y
     return InitialScene(start, rgoal, pos, goal, radius, v_pref, nd)

@@ -31,7 +31,7 @@ from evonav.rewards.interface import make_inst, make_traj
 from .config import SimConfig
 from .orca import orca_rollout_batch, orca_step_batch
 from .record import EpisodeRecord
-from .scenarios import episode_rng, goal_changes, initial_scene, sample_human
+from .scenarios import EpisodeStream, goal_changes, initial_scene, sample_human
 
 #: Outcome codes in :attr:`World.outcome`.
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
@@ -190,7 +190,7 @@ class World:
         (B, H, 2); human_radius, human_v_pref, human_neighbor_dist (B, H); visible (B, H) bool;
         dmin (B,) closest surface distance; pred (B, H, K, 2) the policy's predictions;
         truth (B, H, K, 2) true future (when computed); t (B,) steps taken; outcome (B,) codes;
-        seeds (B,); active (B,) envs that are stepped.
+        seeds (B,); active (B,) envs that are stepped. ``policy_rng(i)`` per-episode generator.
     """
 
     def __init__(self, config: SimConfig, num_envs: int, record: bool = False) -> None:
@@ -239,8 +239,8 @@ class World:
         self.active = np.zeros(b, bool)
         self.num_respawns = np.zeros(b, np.int64)
         self.num_goal_changes = np.zeros(b, np.int64)
-        self._rngs: list[np.random.RandomState | None] = [None] * b
-        self.policy_rngs: list[np.random.Generator | None] = [None] * b
+        self._rngs = [EpisodeStream() for _ in range(b)]
+        self._policy_rngs: list[np.random.Generator | None] = [None] * b
         n = t_max + 1
         self.hist_robot_pos = np.zeros((b, n, 2), f)
         self.hist_human_pos = np.zeros((b, n, h, 2), f)
@@ -265,10 +265,8 @@ class World:
             raise IndexError(f"env ids must be in [0, {self.num_envs}), got {env_ids.tolist()}")
         cfg = self.config
         for b, seed in zip(env_ids.tolist(), seeds.tolist()):
-            rng = episode_rng(seed)
-            sc = initial_scene(rng, cfg)
-            self._rngs[b] = rng
-            self.policy_rngs[b] = np.random.default_rng([int(seed), 0x5EED])
+            sc = initial_scene(self._rngs[b].seed(seed), cfg)
+            self._policy_rngs[b] = None
             self.seeds[b] = seed
             self.robot_start[b] = sc.robot_start
             self.robot_pos[b] = sc.robot_start
@@ -300,6 +298,15 @@ class World:
         self._post(mask)
         if self.record:
             self.hist_reward[env_ids] = 0.0
+
+    def policy_rng(self, env_id: int) -> np.random.Generator:
+        """A generator for the robot policy's own randomness in env ``env_id`` (noise wrappers),
+        seeded from the episode seed only (separate from the scenario stream)."""
+        b = int(env_id)
+        g = self._policy_rngs[b]
+        if g is None:
+            g = self._policy_rngs[b] = np.random.default_rng([int(self.seeds[b]), 0x5EED])
+        return g
 
     def deactivate(self, env_ids: Sequence[int] | np.ndarray) -> None:
         """Stop stepping these envs (until their next reset)."""
