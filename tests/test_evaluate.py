@@ -64,7 +64,7 @@ def test_crowdnav_compat_uses_the_auto_reset_start():
     start8 = sample_robot(episode_rng(8), cfg)[0]
     assert np.allclose(reset_starts(seeds, cfg)[0], start8)
     rp = episode_a().robot_pos
-    expected = 10.0 + np.linalg.norm(start8 - rp[-2])  # first three steps 5+0+5, then the jump
+    expected = 11.0 + np.linalg.norm(start8 - rp[-1])  # the whole path, then the reset jump
     assert ev.episodes["path_length_m"].iloc[0] == pytest.approx(expected)
 
 

@@ -58,13 +58,23 @@ def test_intrusion_threshold_is_a_parameter():
 
 def test_crowdnav_compat_path_length_jumps_to_next_start():
     rec = episode_a()
-    # 5 + 0 + 5 (first three steps) + |(6,4) - (6,8)| = 14
-    assert M.path_length(rec, crowdnav_compat=True, next_start=(6, 4)) == pytest.approx(14.0)
+    # the whole path 11 + the reset jump |(6,4) - (6,9)| = 16
+    assert M.path_length(rec, crowdnav_compat=True, next_start=(6, 4)) == pytest.approx(16.0)
     assert M.path_length(rec) == pytest.approx(11.0)
     with pytest.raises(ValueError, match="next_start"):
         M.path_length(rec, crowdnav_compat=True)
     with pytest.raises(ValueError, match="next_starts"):
         M.episodes_table([rec], crowdnav_compat=True)
+
+
+def test_crowdnav_compat_itr_counts_the_reset_state_over_t_plus_one_steps():
+    rec = episode_a()
+    assert M.intrusion_mask(rec, crowdnav_compat=True).tolist() == [True, True, False, True, False]
+    row = M.episode_metrics(rec, crowdnav_compat=True, next_start=(6, 4))
+    assert row["intrusion_steps"] == 3 and row["itr_pct"] == pytest.approx(60.0)  # 3 of 5
+    assert row["intrusion_dist_sum_m"] == pytest.approx(0.1 + 0.45 + 0.2)
+    assert row["path_length_m"] == pytest.approx(16.0)
+    assert row["nav_time_s"] == pytest.approx(1.0)  # CrowdNav++'s time before its extra step
 
 
 def test_aggregate_three_episodes():

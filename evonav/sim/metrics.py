@@ -12,9 +12,6 @@ Definitions (``T`` = steps of the episode, ``dt`` the time step; distances centr
   threshold, ``T * dt`` (s). With no success: NaN (``crowdnav_compat=True``: ``time_limit``, as
   CrowdNav++ prints).
 * **PL** -- mean over all episodes of the robot's path length ``sum_t |p_t - p_{t-1}|`` (m).
-  ``crowdnav_compat=True`` reproduces CrowdNav++'s number: its last increment runs from
-  ``p_{T-1}`` to the *next* scenario's start (the auto-reset observation) instead of to ``p_T``;
-  that start must be passed in (``next_start``).
 * **ITR** -- per episode, ``100 * (intrusion steps) / T``, averaged over episodes (percent). Step
   ``t`` (``1 <= t < T``; the terminal step never counts, as in CrowdNav++'s priority chain) is an
   intrusion step when the robot's position ``p_t`` is closer than ``intrusion_dist`` (0.6 m =
@@ -24,6 +21,12 @@ Definitions (``T`` = steps of the episode, ``dt`` the time step; distances centr
   (m; < 0.6 by construction). NaN when no episode has an intrusion.
 * **SD_paper** -- the paper's wording: mean over episodes of the episode's minimum robot--human
   centre distance over states ``0..T`` (m).
+
+``crowdnav_compat=True`` reproduces CrowdNav++'s bookkeeping for the same trajectory. CrowdNav++
+judges step ``k`` on the state *before* its action, so the event seen at our state ``T`` ends its
+episode one (unobserved) action later, after ``T + 1`` steps: its ITR counts states ``0..T-1``
+over ``T + 1`` steps, and its PL adds the jump from ``p_T`` to the next scenario's start (the
+auto-reset observation), which must be passed in (``next_start``).
 """
 
 from __future__ import annotations
@@ -93,17 +96,20 @@ def intrusion_distances(record: EpisodeRecord) -> np.ndarray:
     return d.reshape(d.shape[0], -1).min(axis=1)
 
 
-def intrusion_mask(record: EpisodeRecord, intrusion_dist: float = INTRUSION_DIST) -> np.ndarray:
-    """Which steps are intrusion ("Danger") steps.
+def intrusion_mask(record: EpisodeRecord, intrusion_dist: float = INTRUSION_DIST, *,
+                   crowdnav_compat: bool = False) -> np.ndarray:
+    """Which states are judged intrusion ("Danger") states.
 
     Returns:
         (T+1,) bool; entry ``t`` is True for ``1 <= t < T`` with
-        ``intrusion_distances(record)[t] < intrusion_dist``. Entries 0 (reset) and T (terminal
-        step) are always False.
+        ``intrusion_distances(record)[t] < intrusion_dist``. Entry T (terminal step) is always
+        False, entry 0 (reset) too unless ``crowdnav_compat`` (CrowdNav++ judges its first step
+        on the reset state).
     """
     d = intrusion_distances(record)
     m = d < float(intrusion_dist)
-    m[0] = False
+    if not crowdnav_compat:
+        m[0] = False
     m[-1] = False
     return m
 
@@ -122,8 +128,8 @@ def path_length(record: EpisodeRecord, *, crowdnav_compat: bool = False,
 
     Args:
         record: the episode.
-        crowdnav_compat: reproduce CrowdNav++: the last increment is ``|next_start - p_{T-1}|``
-            instead of ``|p_T - p_{T-1}|``.
+        crowdnav_compat: reproduce CrowdNav++: add the jump ``|next_start - p_T|`` to the
+            auto-reset observation.
         next_start: (2,) start position of the scenario the env auto-resets to after this
             episode; required when ``crowdnav_compat``.
     """
@@ -137,7 +143,7 @@ def path_length(record: EpisodeRecord, *, crowdnav_compat: bool = False,
     ns = np.asarray(next_start, dtype=np.float64)
     if ns.shape != (2,):
         raise ValueError(f"next_start must have shape (2,), got {ns.shape}")
-    return float(steps[:-1].sum() + np.linalg.norm(ns - rp[-2]))
+    return float(steps.sum() + np.linalg.norm(ns - rp[-1]))
 
 
 # ----------------------------------------------------------------------------- per-episode rows
@@ -148,7 +154,7 @@ def episode_metrics(record: EpisodeRecord, *, intrusion_dist: float = INTRUSION_
 
     Keys (units in the name or below): ``seed, setting, policy, H, outcome, success, collision,
     timeout, steps`` (T), ``time_s`` (T*dt, episode duration), ``nav_time_s`` (T*dt if success
-    else NaN), ``path_length_m``, ``intrusion_steps``, ``itr_pct`` (100*intrusion_steps/T),
+    else NaN), ``path_length_m``, ``intrusion_steps``, ``itr_pct`` (100*intrusion_steps/T; /(T+1) with ``crowdnav_compat``),
     ``intrusion_dist_sum_m`` and ``intrusion_dist_sqsum_m2`` (sum and sum of squares over this
     episode's intrusion steps of the closest future distance, for pooled SD),
     ``intrusion_dist_mean_m`` (NaN if none), ``min_dist_m`` (minimum robot--human centre distance
@@ -157,7 +163,8 @@ def episode_metrics(record: EpisodeRecord, *, intrusion_dist: float = INTRUSION_
     validate_record(record, need_truth=True)
     T = record.num_steps
     d_future = intrusion_distances(record)
-    mask = intrusion_mask(record, intrusion_dist)
+    mask = intrusion_mask(record, intrusion_dist, crowdnav_compat=crowdnav_compat)
+    itr_steps = T + 1 if crowdnav_compat else T
     n_intr = int(mask.sum())
     dvals = d_future[mask]
     dh = human_distances(record)
@@ -183,7 +190,7 @@ def episode_metrics(record: EpisodeRecord, *, intrusion_dist: float = INTRUSION_
         "path_length_m": path_length(record, crowdnav_compat=crowdnav_compat,
                                      next_start=next_start),
         "intrusion_steps": n_intr,
-        "itr_pct": 100.0 * n_intr / T,
+        "itr_pct": 100.0 * n_intr / itr_steps,
         "intrusion_dist_sum_m": float(dvals.sum()),
         "intrusion_dist_sqsum_m2": float(np.square(dvals).sum()),
         "intrusion_dist_mean_m": float(dvals.mean()) if n_intr else math.nan,
