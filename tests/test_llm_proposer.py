@@ -180,3 +180,20 @@ def test_factory(tmp_path, server):
     q.reflect([CandidateView(id="a", source="x", score=0.1)], context=CTX)
     assert (tmp_path / "llm" / "usage.jsonl").exists()
     assert q.ledger.totals()["cost_usd"] > 0
+
+
+@pytest.mark.llm
+def test_real_server_initial_population(tmp_path, pool):
+    """Opt-in: EVONAV_LLM_BASE_URL / EVONAV_LLM_MODEL name a real OpenAI-compatible server."""
+    import os
+
+    url = os.environ.get("EVONAV_LLM_BASE_URL")
+    if not url:
+        pytest.skip("EVONAV_LLM_BASE_URL not set")
+    p = make_proposer({"llm": {"proposer": "openai", "base_url": url,
+                               "model": os.environ.get("EVONAV_LLM_MODEL", "gpt-oss-120b"),
+                               "timeout_s": 600, "sample_mode": "fanout", "mode": "record"}},
+                      tmp_path, pool=pool)
+    props = p.initial_population(SEED_REWARD_SOURCE, 2, context=CTX)
+    assert len(props) == 2 and any(x.valid for x in props), [x.failures for x in props]
+    assert len(ExchangeStore(tmp_path / "llm", "replay")) >= 2

@@ -51,9 +51,14 @@ def llm_group(params: Mapping[str, Any]) -> dict[str, Any]:
     return dict(g)
 
 
-def make_proposer(params: Mapping[str, Any], outdir: str | os.PathLike | None) -> Proposer:
+def make_proposer(params: Mapping[str, Any], outdir: str | os.PathLike | None, *,
+                  pool: Any = None) -> Proposer:
     """The proposer named by ``llm.proposer``, recording to ``<outdir>/llm`` (exchanges,
     transcript, ``usage.jsonl``) unless ``outdir`` is None.
+
+    ``pool``: a :class:`evonav.rewards.sandbox.SandboxPool` for the answer checks (smoke tests
+    reuse its workers; without one every check starts a fresh sandbox worker, which takes
+    seconds). The caller owns and closes it.
 
     Raises:
         ValueError: unknown proposer / mode, or missing base_url / model for ``openai``.
@@ -83,12 +88,13 @@ def make_proposer(params: Mapping[str, Any], outdir: str | os.PathLike | None) -
         if llm.get("offline_check", False):
             from evonav.llm.checking import make_checker
 
-            checker = make_checker(smoke=bool(llm.get("smoke", True)))
+            checker = make_checker(smoke=bool(llm.get("smoke", True)), pool=pool)
         seed = llm.get("offline_seed")
         if seed is None:
             seed = params.get("seed", 0) if isinstance(params, Mapping) else 0
         return OfflineProposer(seed=int(seed or 0), store=store, ledger=ledger, checker=checker)
 
+    from evonav.llm.checking import make_checker
     from evonav.llm.llm_proposer import LLMParams, LLMProposer
 
     model = llm.get("model")
@@ -106,5 +112,6 @@ def make_proposer(params: Mapping[str, Any], outdir: str | os.PathLike | None) -
         backend = OpenAIBackend(BackendConfig(
             base_url=str(llm["base_url"]), model=str(model),
             **{k: llm[k] for k in cfg_keys if k in llm and llm[k] is not None}))
-    return LLMProposer(backend, store, LLMParams.from_params(llm), ledger=ledger,
-                       model=str(model))
+    lp = LLMParams.from_params(llm)
+    return LLMProposer(backend, store, lp, ledger=ledger, model=str(model),
+                       checker=make_checker(smoke=lp.smoke, pool=pool))
