@@ -117,3 +117,17 @@ def test_vec_env_training_seeds_and_python_reward():
     env2.reset()
     assert not np.array_equal(env2.world.seeds, s1)
     assert env.get_attr("config")[0] is SMALL and env.env_is_wrapped(object) == [False, False]
+
+
+def test_sb3_ppo_runs_on_the_vec_env(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+
+    env = CrowdNavVecEnv(2, SMALL, seed=0)
+    model = PPO("MultiInputPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0,
+                device="cpu", policy_kwargs={"net_arch": [16]})
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(64)
+    assert model.num_timesteps >= 64
+    act, _ = model.predict(env.reset(), deterministic=True)
+    assert act.shape == (2, 2)

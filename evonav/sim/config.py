@@ -53,7 +53,8 @@ class SimConfig:
     Social force robot: sf_A, sf_B, sf_KI. Robot ORCA: robot_orca_use_future (CrowdNav++ feeds the
         robot ORCA the visible humans' true positions 0..K as separate agents).
     Env: timeout_truncates (SB3/gymnasium: report timeouts as truncation; CrowdNav++ treats them
-        as terminal).
+        as terminal); action_bound (the action Box is [-b, b]^2: SB3 needs finite bounds and clips
+        each component to them before the env's norm clip; CrowdNav++'s space is unbounded).
     """
 
     setting: str = "random"
@@ -116,6 +117,7 @@ class SimConfig:
     robot_orca_use_future: bool = True
 
     timeout_truncates: bool = False
+    action_bound: float = 1000.0
 
     def __post_init__(self) -> None:
         for name in ("human_v_pref_range", "human_radius_range", "orca_neighbor_dist_range"):
@@ -148,6 +150,8 @@ class SimConfig:
                 errors.append(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.timeout_margin < 0 or self.timeout_margin >= self.time_limit:
             errors.append("timeout_margin must be in [0, time_limit)")
+        if not self.action_bound >= self.robot_v_pref:
+            errors.append("action_bound must be >= robot_v_pref")
         if self.orca_max_neighbors is not None and self.orca_max_neighbors < 0:
             errors.append("orca_max_neighbors must be >= 0 or None")
         if not 0.0 <= self.goal_change_chance <= 1.0:

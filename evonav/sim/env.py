@@ -41,8 +41,10 @@ def observation_space(config: SimConfig) -> spaces.Dict:
 
 
 def action_space(config: SimConfig) -> spaces.Box:
-    """Unbounded (vx, vy) in m/s as in CrowdNav++; the world clips by norm to v_pref."""
-    return spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    """(vx, vy) in m/s, Box [-action_bound, action_bound]^2 (CrowdNav++'s is unbounded; SB3 needs
+    finite bounds, the default 1000 never binds in practice); the world clips by norm to v_pref."""
+    b = float(config.action_bound)
+    return spaces.Box(-b, b, (2,), np.float32)
 
 
 class SeedStream:

@@ -176,6 +176,19 @@ def _build_obs(env_ids, robot_pos, robot_vel, robot_goal, robot_radius, v_pref, 
         detected[n, 0] = max(m, 1)
 
 
+class _PolicyRngs:
+    """``world.policy_rngs[i]``: the lazily created per-episode policy generator of env i."""
+
+    def __init__(self, world: "World") -> None:
+        self._world = world
+
+    def __getitem__(self, env_id: int) -> np.random.Generator:
+        return self._world.policy_rng(env_id)
+
+    def __len__(self) -> int:
+        return self._world.num_envs
+
+
 class World:
     """B crowd-navigation episodes in lock step (no reward, no auto-reset: see the env).
 
@@ -190,7 +203,7 @@ class World:
         (B, H, 2); human_radius, human_v_pref, human_neighbor_dist (B, H); visible (B, H) bool;
         dmin (B,) closest surface distance; pred (B, H, K, 2) the policy's predictions;
         truth (B, H, K, 2) true future (when computed); t (B,) steps taken; outcome (B,) codes;
-        seeds (B,); active (B,) envs that are stepped. ``policy_rng(i)`` per-episode generator.
+        seeds (B,); active (B,) envs that are stepped. ``policy_rng(i)`` (also ``policy_rngs[i]``) per-episode generator.
     """
 
     def __init__(self, config: SimConfig, num_envs: int, record: bool = False) -> None:
@@ -241,6 +254,7 @@ class World:
         self.num_goal_changes = np.zeros(b, np.int64)
         self._rngs = [EpisodeStream() for _ in range(b)]
         self._policy_rngs: list[np.random.Generator | None] = [None] * b
+        self.policy_rngs = _PolicyRngs(self)
         n = t_max + 1
         self.hist_robot_pos = np.zeros((b, n, 2), f)
         self.hist_human_pos = np.zeros((b, n, h, 2), f)
