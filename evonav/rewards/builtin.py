@@ -8,12 +8,14 @@ where they depart from the printed seed listing, ``docs/fidelity/rewards.md`` sa
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 
 from evonav.rewards.episodes import episode_arrays, frame, num_steps
-from evonav.sim.record import EpisodeRecord
+
+if TYPE_CHECKING:
+    from evonav.sim.record import EpisodeRecord
 
 #: The paper's seed reward (terminal +10 on success, -20 on collision, otherwise 2 * progress),
 #: with the printed listing's three defects corrected: the robot radius comes from
@@ -133,7 +135,7 @@ def compute_reward(inst, traj):
 '''
 
 
-def inst_traj_from_record(record: EpisodeRecord, t: int) -> tuple[Mapping[str, Any], np.ndarray]:
+def inst_traj_from_record(record: "EpisodeRecord", t: int) -> tuple[Mapping[str, Any], np.ndarray]:
     """The ``(inst, traj)`` of step ``t`` (1..T) of a record, through ``make_inst`` /
     ``make_traj`` (read-only views of the record's arrays).
 
@@ -148,7 +150,7 @@ def inst_traj_from_record(record: EpisodeRecord, t: int) -> tuple[Mapping[str, A
 
 
 def episode_rewards_inprocess(fn: Callable[[Mapping[str, Any], np.ndarray], Any],
-                              record: EpisodeRecord) -> np.ndarray:
+                              record: "EpisodeRecord") -> np.ndarray:
     """Per-step rewards (T,) of ``fn`` over a record, called directly in this process.
 
     The trusted reference path (benchmark baseline, tests): no sandbox, no timer, no output

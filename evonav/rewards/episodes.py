@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import uuid
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from evonav.rewards.interface import make_inst, make_traj
-from evonav.sim.record import EpisodeRecord
+
+if TYPE_CHECKING:  # the sandbox worker must not import the simulator package (numba, slow)
+    from evonav.sim.record import EpisodeRecord
 
 #: Scalar constants copied from an EpisodeRecord (units as in the record: m, s, m/s).
 SCALAR_FIELDS: tuple[str, ...] = (
@@ -34,7 +36,12 @@ def _shape_error(name: str, expected: str, got: tuple[int, ...]) -> ValueError:
     return ValueError(f"EpisodeRecord.{name} must have shape {expected}, got {got}")
 
 
-def episode_arrays(record: EpisodeRecord | Mapping[str, Any]) -> Episode:
+def is_record(obj: Any) -> bool:
+    """Duck-typed test for one :class:`EpisodeRecord` (has ``robot_pos`` and ``human_pos``)."""
+    return hasattr(obj, "robot_pos") and hasattr(obj, "human_pos")
+
+
+def episode_arrays(record: "EpisodeRecord | Mapping[str, Any]") -> Episode:
     """Pack and check the interface fields of one record.
 
     Args:
@@ -140,10 +147,10 @@ class EpisodeBatch:
     key: str
 
     @classmethod
-    def from_records(cls, records: Sequence[EpisodeRecord | Mapping[str, Any]]) -> "EpisodeBatch":
+    def from_records(cls, records: "Sequence[EpisodeRecord | Mapping[str, Any]]") -> "EpisodeBatch":
         """Pack records (checked; a bad record raises ``ValueError`` naming its index)."""
-        if isinstance(records, EpisodeRecord):
-            records = [records]
+        if is_record(records):
+            records = [records]  # type: ignore[list-item]
         eps = []
         for i, r in enumerate(records):
             try:

@@ -10,7 +10,8 @@ What it does, and what holds when the process runs as root (as here and in CI):
 * ``RLIMIT_FSIZE = 0``: writing to any regular file fails (``EFBIG``/SIGXFSZ, which is set to be
   ignored so the write returns an error). Pipes and sockets are not files, so the process can
   still talk to its parent. Holds for root.
-* ``RLIMIT_NOFILE = highest open fd + 1 (+ spare)``: no new file, socket or pipe can be opened.
+* ``RLIMIT_NOFILE = highest open fd + 1 (+ spare)``, and (without spare) every hole below it
+  filled with a read-only ``/dev/null``: no new file, socket or pipe can be opened.
   Holds for root (an unprivileged process cannot raise the hard limit; root could, so we drop
   root first, see below).
 * ``PR_SET_NO_NEW_PRIVS``: exec of a setuid binary cannot regain privileges.
@@ -198,9 +199,24 @@ def apply_process_limits(memory_mb: float | None = 1024.0, cpu_s: float | None =
     resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
     nofile = max(open_fds() + [2]) + 1 + int(spare_fds)
     resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))
+    if spare_fds == 0:
+        _fill_fd_table(nofile)
     return LimitReport(uid=os.getuid(), gid=os.getgid(), dropped_root=dropped,
                        no_new_privs=no_new_privs(), nofile=nofile, fsize=fsize, nproc=nproc,
                        as_soft_mb=as_soft, cpu_soft_s=cpu_soft, notes=notes)
+
+
+def _fill_fd_table(limit: int) -> int:
+    """Occupy every free descriptor below the limit with /dev/null (read-only), so that no
+    later ``open``/``socket`` can succeed in a hole left by files closed earlier."""
+    n = 0
+    for _ in range(limit):
+        try:
+            os.open("/dev/null", os.O_RDONLY)
+            n += 1
+        except OSError:
+            break
+    return n
 
 
 def current_address_space_mb() -> float:  # noqa: N802 - small helper

@@ -12,12 +12,14 @@ time limit) and continues with random states, so even ``n = 8`` covers the edges
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
 from evonav.rewards.interface import make_inst, make_traj
-from evonav.sim.record import EpisodeRecord
+
+if TYPE_CHECKING:
+    from evonav.sim.record import EpisodeRecord
 
 ROBOT_RADIUS = 0.3
 V_MAX = 1.0
@@ -30,7 +32,7 @@ CIRCLE_RADIUS = 6.0 * np.sqrt(2.0)
 
 
 def synthetic_episode(seed: int, steps: int = 60, humans: int = 5, horizon: int = HORIZON,
-                      stop_at_outcome: bool = True) -> EpisodeRecord:
+                      stop_at_outcome: bool = True) -> "EpisodeRecord":
     """A seeded synthetic episode (robot heading to its goal with noise, humans crossing the
     circle at constant velocity).
 
@@ -45,6 +47,8 @@ def synthetic_episode(seed: int, steps: int = 60, humans: int = 5, horizon: int 
         An :class:`EpisodeRecord` with ``rewards`` all zero and ``truth_future`` equal to the
         constant-velocity prediction.
     """
+    from evonav.sim.record import EpisodeRecord
+
     if steps < 1 or humans < 0 or horizon < 1:
         raise ValueError("need steps >= 1, humans >= 0, horizon >= 1")
     rng = np.random.default_rng(seed)
@@ -107,7 +111,7 @@ def synthetic_episode(seed: int, steps: int = 60, humans: int = 5, horizon: int 
         policy="synthetic", info={"synthetic": True})
 
 
-def _kwargs_at(rec: EpisodeRecord, t: int) -> tuple[dict[str, Any], np.ndarray]:
+def _kwargs_at(rec: "EpisodeRecord", t: int) -> tuple[dict[str, Any], np.ndarray]:
     """make_inst keyword arguments (copies) and traj for step t of a record."""
     kw = dict(
         robot_start=np.array(rec.robot_start), robot_goal=np.array(rec.robot_goal),

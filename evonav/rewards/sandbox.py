@@ -53,19 +53,21 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import FunctionType
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from evonav.rewards._worker import _LEN, write_all
-from evonav.rewards.episodes import EpisodeBatch
+from evonav.rewards.episodes import EpisodeBatch, is_record
 from evonav.rewards.errors import CandidateError
 from evonav.rewards.loader import Candidate, load_candidate
 from evonav.rewards import oslimits
 from evonav.rewards.oslimits import LimitReport
 from evonav.rewards.runtime import (CallTimeout, OneShotTimer, check_output, compile_candidate,
                                     default_modules, error_from_exception)
-from evonav.sim.record import EpisodeRecord
+
+if TYPE_CHECKING:
+    from evonav.sim.record import EpisodeRecord
 
 __all__ = [
     "SandboxLimits", "EvalResult", "SandboxPool", "smoke_test", "GuardedReward",
@@ -313,12 +315,7 @@ class _WorkerProc:
         self._cleanup()
 
     def close(self) -> None:
-        if self.proc.poll() is None and not self.killed:
-            try:
-                self.send({"cmd": "exit"})
-                self.proc.wait(timeout=2.0)
-            except (OSError, subprocess.TimeoutExpired):
-                pass
+        """Stop the worker. It holds nothing worth a graceful exit, so its group is killed."""
         if self.proc.poll() is None:
             self.kill()
         self._cleanup()
@@ -333,10 +330,10 @@ class _WorkerProc:
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
-def _as_batch(episodes: Sequence[EpisodeRecord] | EpisodeBatch | EpisodeRecord) -> EpisodeBatch:
+def _as_batch(episodes: "Sequence[EpisodeRecord] | EpisodeBatch | EpisodeRecord") -> EpisodeBatch:
     if isinstance(episodes, EpisodeBatch):
         return episodes
-    if isinstance(episodes, EpisodeRecord):
+    if is_record(episodes):
         return EpisodeBatch.from_records([episodes])
     if not isinstance(episodes, Sequence):
         raise TypeError(f"episodes must be an EpisodeBatch or a sequence of EpisodeRecord, got "
@@ -417,7 +414,7 @@ class SandboxPool:
         return w
 
     # -------------------------------------------------------------- evaluation
-    def evaluate(self, cand: Candidate | str, episodes: Sequence[EpisodeRecord] | EpisodeBatch,
+    def evaluate(self, cand: Candidate | str, episodes: "Sequence[EpisodeRecord] | EpisodeBatch",
                  budget_s: float | None = None) -> EvalResult:
         """Evaluate one candidate on every step of every episode.
 
@@ -447,7 +444,7 @@ class SandboxPool:
         return self._run(msg, lim, batch=batch, expected=batch.total_steps)
 
     def evaluate_many(self, cands: Sequence[Candidate | str],
-                      episodes: Sequence[EpisodeRecord] | EpisodeBatch,
+                      episodes: "Sequence[EpisodeRecord] | EpisodeBatch",
                       budget_s: float | None = None) -> list[EvalResult]:
         """Evaluate several candidates in parallel over the workers; results in input order."""
         batch = _as_batch(episodes)
