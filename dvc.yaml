@@ -1,5 +1,6 @@
 # Each stage runs its notebook through papermill; the notebook calls evonav.stages.<name>.run.
 # DVC deletes a stage's outs before running it, and papermill does not create folders: hence mkdir -p.
+# Every value a stage reads is listed under its params (whole groups where it reads the group).
 stages:
   system:
     cmd: mkdir -p out/system && papermill --log-level WARNING notebooks/system.ipynb out/system/system.ipynb
@@ -12,3 +13,61 @@ stages:
       - preset
     outs:
       - out/system
+
+  baselines_classical:
+    cmd: mkdir -p out/baselines_classical && papermill --log-level WARNING notebooks/baselines_classical.ipynb
+      out/baselines_classical/baselines_classical.ipynb -p params_path params.yaml -p outdir out/baselines_classical
+      && cp out/baselines_classical/metrics.json out/baselines_classical_metrics.json
+    deps:
+      - notebooks/baselines_classical.ipynb
+      - evonav/stages/baselines_classical.py
+      - evonav/sim
+    params:
+      - preset
+      - sim
+      - eval
+      - baselines_classical
+    outs:
+      - out/baselines_classical
+    metrics:
+      - out/baselines_classical_metrics.json:
+          cache: false
+
+  collect:
+    cmd: mkdir -p data/trajectories && papermill --log-level WARNING notebooks/collect.ipynb
+      data/trajectories/collect.ipynb -p params_path params.yaml -p outdir data/trajectories
+    deps:
+      - notebooks/collect.ipynb
+      - evonav/stages/collect.py
+      - evonav/data
+      - evonav/sim
+    params:
+      - preset
+      - sim
+      - collect
+    outs:
+      - data/trajectories
+
+  stage1:
+    cmd: mkdir -p out/stage1 && papermill --log-level WARNING notebooks/stage1.ipynb out/stage1/stage1.ipynb
+      -p params_path params.yaml -p outdir out/stage1
+      && cp out/stage1/metrics.json out/stage1_metrics.json
+    deps:
+      - notebooks/stage1.ipynb
+      - evonav/stages/stage1.py
+      - evonav/search
+      - evonav/rewards
+      - evonav/llm
+      - evonav/prompts
+      - data/trajectories
+    params:
+      - preset
+      - seed
+      - stage1
+      - llm
+    outs:
+      - out/stage1:
+          persist: true
+    metrics:
+      - out/stage1_metrics.json:
+          cache: false

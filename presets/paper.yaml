@@ -1,21 +1,51 @@
-# evonav parameters, grouped by stage. This file is the "paper" preset (the paper appendix values; GPU-scale).
+# evonav parameters, grouped by stage. This file is the "paper" preset (the paper's appendix values; GPU-scale).
 # Switch preset with:  evonav preset smoke|laptop|paper   (copies presets/<name>.yaml over params.yaml)
 preset: paper
 seed: 0
 
-sim:                      # evonav.sim.SimConfig fields (CrowdNav++ values unless noted)
+sim:                      # evonav.sim.SimConfig overrides on top of each setting's preset (CrowdNav++ values)
   human_num: 20
   max_human_num: 20
 
-eval:                     # evaluation of classical and trained policies on the fixed seed manifest
+eval:                     # evaluation of classical and trained policies on the fixed test manifest
   episodes: 500
   human_num: 20
 
-baselines_classical:
+baselines_classical:      # the SF and ORCA rows of the main table
   settings: [random, no_random]
   policies: [orca, social_force]
   gifs: 2
 
-llm:
+collect:                  # the Stage I dataset: M scenarios x N_traj trajectories per setting
+  settings: [random, no_random]
+  scenarios: 100          # M
+  trajectories: 10        # N_traj (behaviour mix cycled, see evonav.data.behaviours)
+  batch_size: 32
+
+stage1:                   # evolution via analytical rules
+  setting: random         # which dataset the search scores on
+  dataset: data/trajectories
+  scenarios: null          # use the first M' scenarios (null = all)
+  population: 8           # N
+  generations: 10          # G1
+  elites: 1
+  mutation: 0.5           # fractions of the N - elites offspring slots
+  crossover: 0.25
+  restart: 0.25
+  max_repairs: 2
+  workers: 2              # sandbox worker processes
+  budget_s: 120           # wall-clock budget per candidate evaluation (s)
+  rules:
+    key: [succeeded, progress, not_collided]
+    progress_bin: 0.0
+    constant_reward_score: 0.0
+
+llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers
   proposer: offline       # offline | openai
   mode: auto              # record | replay | auto
+  base_url: null
+  model: null
+  temperature: 1.0
+  max_tokens: 4096
+  max_attempts: 3
+  prices: {}

@@ -27,6 +27,34 @@ SPECS: dict[str, dict] = {
             "{k: result[k] for k in ('cpu_model', 'mem_total_gib', 'affinity_cpus', 'torch')}",
         ],
     },
+    "collect": {
+        "title": "Stage I dataset: pre-collected trajectories",
+        "text": "Plays M scenarios with N_traj robot behaviours each (ORCA, SF, blind, noisy, slow, "
+                "detours, stalls, wandering, retreats) in every setting, and stores them for "
+                "Stage I scoring. The figure shows one scenario's trajectories by outcome.",
+        "show": [
+            "import pandas as pd\n"
+            "pd.DataFrame({s: {k: v for k, v in d.items() if not isinstance(v, dict)} "
+            "for s, d in result.items()})",
+            "pd.DataFrame({s: d['outcomes'] for s, d in result.items()})",
+            "from IPython.display import Image\n"
+            "Image(filename=f\"{outdir}/scenario_{params['collect']['settings'][0]}.png\")",
+        ],
+    },
+    "stage1": {
+        "title": "Stage I: evolution via analytical rules",
+        "text": "Evolves reward candidates from the seed with the configured proposer; each "
+                "candidate is scored by Score1, the mean per-frame Spearman correlation between "
+                "the rules ranking (success > progress > collision) and its cumulative reward.",
+        "show": [
+            "result",
+            "import json, pandas as pd\n"
+            "pop = json.load(open(f'{outdir}/population.json'))\n"
+            "pd.DataFrame(pop['ranking'])",
+            "from IPython.display import Image\nImage(filename=f'{outdir}/convergence.png')",
+            "print(pop['candidates'][0]['source'])",
+        ],
+    },
 }
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -54,10 +55,11 @@ def test_every_stage_ran_and_wrote_run_json(smoke_repo):
         for out in st.get("outs", []):
             out = out if isinstance(out, str) else next(iter(out))
             assert (repo / out).exists(), f"stage {name}: missing out {out}"
-        rec = json.loads((repo / "out" / name / "run.json").read_text())
+        outdir = re.search(r"-p outdir (\S+)", st["cmd"]).group(1)
+        rec = json.loads((repo / outdir / "run.json").read_text())
         assert rec["status"] == "ok" and rec["preset"] == "smoke", name
         assert rec["params"]["preset"] == "smoke"
-        nb = repo / "out" / name / f"{name}.ipynb"
+        nb = repo / outdir / f"{name}.ipynb"
         assert nb.exists(), f"stage {name}: executed notebook missing"
 
 

@@ -1,8 +1,12 @@
 """The Stage I trajectory dataset: M scenarios x N_traj robot trajectories, stored compactly.
 
-Humans ignore the robot, so all trajectories of a scenario share its human motion: human arrays
-are stored once per scenario (for the longest trajectory's duration) and robot arrays per
-trajectory. One ``.npz`` per setting (``random`` / ``no_random``) plus a ``meta.json``.
+Humans ignore the robot, so the trajectories of a scenario share its human motion, with one
+exception: a human that reaches its goal is respawned with CrowdNav++'s rejection test, which also
+keeps clear of the robot, so after such a respawn near the robot the crowds of two trajectories can
+differ. Human arrays are therefore stored once per scenario (for the longest trajectory) plus, for
+each trajectory that diverges from it, only the tail from the first differing frame on. Robot
+arrays are stored per trajectory. One ``.npz`` per setting (``random`` / ``no_random``) plus a
+``meta.json``.
 
 Bulky arrays are stored as float32 (positions to ~1e-6 m); the loader returns float64
 :class:`~evonav.sim.record.EpisodeRecord` objects, from which
@@ -23,6 +27,8 @@ from evonav.search.score1 import ScenarioFrames, frames_from_episodes
 from evonav.sim.record import OUTCOMES, EpisodeRecord
 
 FORMAT_VERSION = 1
+#: Per-frame human arrays of an EpisodeRecord that the dataset stores per scenario.
+HUMAN_FIELDS = ("human_pos", "human_vel", "human_radius", "human_goal", "pred")
 
 
 @dataclass
@@ -102,21 +108,28 @@ class TrajectoryDataset:
         for j, s in enumerate(self.scenarios):
             longest = max(s.episodes, key=lambda e: e.num_steps)
             F = longest.num_steps
-            for name in ("human_pos", "human_vel", "human_radius", "human_goal", "pred"):
+            for name in HUMAN_FIELDS:
                 arrays[f"s{j}_{name}"] = getattr(longest, name).astype(np.float32)
             scen_rows.append({"seed": s.seed, "frames": F})
             for i, (e, b) in enumerate(zip(s.episodes, s.behaviours)):
                 T = e.num_steps
-                for name in ("human_pos", "human_radius"):
-                    if not np.allclose(getattr(e, name), getattr(longest, name)[: T + 1], atol=1e-9):
-                        raise ValueError(f"scenario {s.seed}: trajectory {i} has different human "
-                                         f"motion ({name}); humans must ignore the robot")
+                div = T + 1  # first frame whose human state differs from the reference
+                for name in HUMAN_FIELDS:
+                    own = getattr(e, name).astype(np.float32)
+                    ref = arrays[f"s{j}_{name}"][: T + 1]
+                    diff = np.nonzero((own != ref).reshape(T + 1, -1).any(axis=1))[0]
+                    if diff.size:
+                        div = min(div, int(diff[0]))
+                if div <= T:
+                    for name in HUMAN_FIELDS:
+                        arrays[f"s{j}_t{i}_{name}_tail"] = getattr(e, name)[div:].astype(np.float32)
                 arrays[f"s{j}_t{i}_robot_pos"] = e.robot_pos
                 arrays[f"s{j}_t{i}_robot_vel"] = e.robot_vel.astype(np.float32)
                 arrays[f"s{j}_t{i}_visible"] = np.packbits(e.visible, axis=-1)
                 arrays[f"s{j}_t{i}_rewards"] = e.rewards.astype(np.float32)
                 traj_rows.append({"scenario": j, "index": i, "steps": T, "outcome": e.outcome,
-                                  "behaviour": b, "policy": e.policy})
+                                  "behaviour": b, "policy": e.policy,
+                                  "diverges_at": div if div <= T else None})
         e0 = self.scenarios[0].episodes[0]
         const = {k: getattr(e0, k) for k in ("dt", "robot_radius", "goal_threshold", "v_max",
                                             "sensing_range", "time_limit")}
@@ -148,21 +161,25 @@ class TrajectoryDataset:
             for row in meta["trajectories"]:
                 by_scen.setdefault(row["scenario"], []).append(row)
             for j, srow in enumerate(meta["scenarios"]):
-                hum = {n: z[f"s{j}_{n}"].astype(np.float64)
-                       for n in ("human_pos", "human_vel", "human_radius", "human_goal", "pred")}
+                ref = {n: z[f"s{j}_{n}"].astype(np.float64) for n in HUMAN_FIELDS}
                 eps, behs = [], []
                 for row in by_scen.get(j, []):
                     i, T = row["index"], row["steps"]
+                    div = row.get("diverges_at")
+                    if div is None:
+                        hum = {n: a[: T + 1] for n, a in ref.items()}
+                    else:
+                        hum = {n: np.concatenate([a[:div], z[f"s{j}_t{i}_{n}_tail"].astype(np.float64)])
+                               for n, a in ref.items()}
                     vis = np.unpackbits(z[f"s{j}_t{i}_visible"], axis=-1, count=H).astype(bool)
                     eps.append(EpisodeRecord(
                         seed=int(srow["seed"]), setting=setting, **const,
                         robot_start=starts[j].copy(), robot_goal=goals[j].copy(),
                         robot_pos=z[f"s{j}_t{i}_robot_pos"],
                         robot_vel=z[f"s{j}_t{i}_robot_vel"].astype(np.float64),
-                        human_pos=hum["human_pos"][: T + 1], human_vel=hum["human_vel"][: T + 1],
-                        human_radius=hum["human_radius"][: T + 1],
-                        human_goal=hum["human_goal"][: T + 1], visible=vis,
-                        pred=hum["pred"][: T + 1], truth_future=None,
+                        human_pos=hum["human_pos"], human_vel=hum["human_vel"],
+                        human_radius=hum["human_radius"], human_goal=hum["human_goal"],
+                        visible=vis, pred=hum["pred"], truth_future=None,
                         rewards=z[f"s{j}_t{i}_rewards"].astype(np.float64),
                         outcome=row["outcome"], policy=row.get("policy", ""),
                         info={"behaviour": row["behaviour"]}))

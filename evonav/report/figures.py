@@ -1,0 +1,69 @@
+"""Figures of the paper, as PNG (and PDF) files made with matplotlib (no browser, no CDN)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+OUTCOME_COLOURS = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    if path.suffix == ".png":
+        fig.savefig(path.with_suffix(".pdf"), bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_scenario_trajectories(scenario: Any, path: str | Path, title: str | None = None) -> Path:
+    """One Stage I scenario: its trajectories coloured by outcome, labelled by behaviour, with
+    the humans' paths in grey (the paper's Stage I illustration)."""
+    eps = scenario.episodes
+    longest = max(eps, key=lambda e: e.num_steps)
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    hp = longest.human_pos
+    for h in range(hp.shape[1]):
+        ax.plot(hp[:, h, 0], hp[:, h, 1], color="0.8", lw=0.6, zorder=1)
+    for e, b in zip(eps, scenario.behaviours):
+        c = OUTCOME_COLOURS[e.outcome]
+        ax.plot(e.robot_pos[:, 0], e.robot_pos[:, 1], color=c, lw=1.6, zorder=3)
+        ax.plot(*e.robot_pos[-1], marker="x" if e.outcome == "collision" else "o", color=c, zorder=4)
+        ax.annotate(b, e.robot_pos[-1], fontsize=7, xytext=(3, 3), textcoords="offset points")
+    e0 = eps[0]
+    ax.plot(*e0.robot_start, marker="s", color="k", ms=8, zorder=5, label="start")
+    ax.plot(*e0.robot_goal, marker="*", color="gold", mec="k", ms=14, zorder=5, label="goal")
+    for o, c in OUTCOME_COLOURS.items():
+        ax.plot([], [], color=c, label=o)
+    ax.set_xlim(-9, 9)
+    ax.set_ylim(-9, 9)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(title or f"scenario {scenario.seed}: {len(eps)} trajectories")
+    return _save(fig, path)
+
+
+def plot_convergence(rows: Sequence[dict], path: str | Path, title: str = "Stage I") -> Path:
+    """Best and mean Score1 per generation (rows from ``Stage1Search.convergence()``)."""
+    g = [r["generation"] for r in rows]
+    best = [np.nan if r["best"] is None else r["best"] for r in rows]
+    mean = [np.nan if r["mean"] is None else r["mean"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    ax.plot(g, best, marker="o", label="best")
+    ax.plot(g, mean, marker=".", ls="--", label="mean (valid)")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("Score1 (Spearman)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)

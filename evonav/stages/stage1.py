@@ -1,0 +1,90 @@
+"""Stage ``stage1``: EvoNav Stage I on the collected dataset (params ``stage1``, ``llm``, ``seed``).
+
+The output folder is persistent (DVC ``persist: true``): a killed run resumes from its last
+finished generation. A folder made with other settings or another dataset is cleared first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from evonav.data.dataset import TrajectoryDataset
+from evonav.llm.factory import make_proposer
+from evonav.report.figures import plot_convergence
+from evonav.rewards.builtin import CROWDNAV_REWARD_SOURCE, SEED_REWARD_SOURCE
+from evonav.rewards.sandbox import SandboxLimits, SandboxPool
+from evonav.runrecord import start_run, write_json
+from evonav.search.evaluate1 import DatasetEvaluator
+from evonav.search.population import Individual
+from evonav.search.score1 import RulesConfig
+from evonav.search.stage1 import Stage1Config, Stage1Search
+
+SEARCH_KEYS = ("population", "generations", "elites", "mutation", "crossover", "restart",
+               "max_repairs")
+
+
+def _fingerprint(params: dict[str, Any], dataset_dir: Path, setting: str) -> str:
+    meta = (dataset_dir / f"{setting}.meta.json").read_bytes()
+    blob = json.dumps({"stage1": params["stage1"], "llm": params.get("llm"),
+                       "seed": params.get("seed")}, sort_keys=True).encode() + meta
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _prepare_folder(outdir: Path, fingerprint: str, log) -> None:
+    """Keep a resumable folder made by the same settings; clear one made by others."""
+    fp = outdir / "fingerprint.txt"
+    if fp.exists() and fp.read_text().strip() != fingerprint:
+        log("output folder was made with other settings or data: starting afresh")
+        for p in outdir.iterdir():
+            if p.name in ("log.txt",):
+                continue
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    outdir.mkdir(parents=True, exist_ok=True)
+    fp.write_text(fingerprint + "\n")
+
+
+def reference_scores(evaluator: DatasetEvaluator) -> dict[str, Any]:
+    """Score1 of the seed and the CrowdNav++ reward on the same dataset (report anchors)."""
+    refs = [Individual(id=name, generation=-1, source=src, func_name="compute_reward",
+                       operation="initial")
+            for name, src in (("seed", SEED_REWARD_SOURCE), ("crowdnav", CROWDNAV_REWARD_SOURCE))]
+    evaluator(refs)
+    return {i.id: (i.score if not i.failed else None) for i in refs}
+
+
+def run(params: dict[str, Any], outdir: str | os.PathLike) -> dict[str, Any]:
+    s1 = params["stage1"]
+    outdir = Path(outdir)
+    dataset_dir = Path(s1.get("dataset", "data/trajectories"))
+    setting = s1.get("setting", "random")
+    with start_run(outdir, stage="stage1", params=params) as r:
+        _prepare_folder(outdir, _fingerprint(params, dataset_dir, setting), r.log)
+        ds = TrajectoryDataset.load(dataset_dir, setting)
+        if s1.get("scenarios"):
+            ds = ds.subset(int(s1["scenarios"]))
+        cfg = Stage1Config(seed=int(params.get("seed", 0)),
+                           **{k: s1[k] for k in SEARCH_KEYS if k in s1})
+        r.seeds["search"] = cfg.seed
+        rules = RulesConfig.from_dict(s1.get("rules"))
+        proposer = make_proposer(params, outdir)
+        limits = SandboxLimits(**(s1.get("sandbox") or {}))
+        with SandboxPool(int(s1.get("workers", 2)), limits) as pool:
+            evaluator = DatasetEvaluator(ds, pool, rules, s1.get("budget_s"))
+            refs = reference_scores(evaluator)
+            r.log("reference Score1: %s", refs)
+            search = Stage1Search(cfg, proposer, evaluator, SEED_REWARD_SOURCE, outdir, log=r.log)
+            final = search.run()
+        metrics = search.write_outputs(final)
+        metrics.update({"seed_score1": refs["seed"], "crowdnav_score1": refs["crowdnav"],
+                        "proposer": getattr(proposer, "name", "?"), "setting": setting,
+                        "dataset_frames": ds.num_frames()})
+        plot_convergence(search.convergence(), outdir / "convergence.png",
+                         title=f"Stage I ({metrics['proposer']}, {setting})")
+        write_json(outdir / "metrics.json", metrics)
+        r.extra["metrics"] = metrics
+    return metrics
