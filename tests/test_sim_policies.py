@@ -83,3 +83,12 @@ def test_wrappers_and_names():
     np.testing.assert_allclose(obs_pol.act(w)[0], [4.0, 3.0], atol=1e-6)
     with pytest.raises(ValueError, match="record=False"):
         run_episodes("orca", [1], SimConfig(human_num=2), record=False)
+
+
+def test_orca_future_truth_same_with_or_without_world_truth():
+    cfg = SimConfig(human_num=8)
+    a = run_episodes(ORCAPolicy(), [401, 402], cfg, batch_size=2)
+    b = run_episodes(ORCAPolicy(), [401, 402], cfg.replace(compute_truth=True), batch_size=2)
+    for ra, rb in zip(a, b):
+        np.testing.assert_array_equal(ra.robot_pos, rb.robot_pos)
+        assert ra.truth_future is None and rb.truth_future is not None

@@ -35,6 +35,7 @@ def future_truth(world: World) -> np.ndarray:
     computes one, else a fresh ORCA rollout of the current state (the world is not changed)."""
     if world.truth is not None:
         return world.truth
+    world._build_pending()      # respawned humans get their ORCA parameters first (as in a step)
     out = np.zeros_like(world.pred)
     first = np.zeros_like(world.human_vel)
     orca_rollout_batch(world.human_pos, world.human_vel, *world._orca_args(), world.active,
