@@ -120,15 +120,36 @@ def _crowdnav_reference(seed: int, cfg: SimConfig):
                 break
         agents.append((hx, hy, -hx, -hy, radius))
         humans.append((hx, hy, radius, v_pref))
-    return np.array([px, py, gx, gy]), np.array(humans), rs.random()
+    # one round of update_human_goals_randomly (crowd_sim.py), humans still at their starts
+    for k in range(1, len(agents)):
+        hx, hy, _, _, radius = agents[k]
+        v_pref = humans[k - 1][3]
+        if rs.random() <= 0.5:
+            others = [a for j, a in enumerate(agents) if j != k]
+            while True:
+                angle = rs.random() * np.pi * 2
+                gxn = (rs.random() - 0.5) * v_pref
+                gyn = (rs.random() - 0.5) * v_pref
+                ngx = cfg.circle_radius * np.cos(angle) + gxn
+                ngy = cfg.circle_radius * np.sin(angle) + gyn
+                if not any(np.linalg.norm((ngx - a[0], ngy - a[1])) < radius + a[4] + 0.25 or
+                           np.linalg.norm((ngx - a[2], ngy - a[3])) < radius + a[4] + 0.25
+                           for a in others):
+                    break
+            agents[k] = (hx, hy, ngx, ngy, radius)
+    goals = np.array([a[2:4] for a in agents[1:]])
+    return np.array([px, py, gx, gy]), np.array(humans), goals, rs.random()
 
 
 def test_stream_reproduces_crowdnav_draw_order():
     cfg = SimConfig()
     for seed in (1425, 1427, 2425):
-        robot, humans, next_u = _crowdnav_reference(seed, cfg)
+        robot, humans, goals, next_u = _crowdnav_reference(seed, cfg)
         rng = episode_rng(seed)
         s = initial_scene(rng, cfg)
+        g = s.goal.copy()
+        goal_changes(rng, cfg, s.robot_start, s.robot_goal, s.pos, g, s.radius, s.v_pref)
+        np.testing.assert_array_equal(g, goals)
         np.testing.assert_array_equal(np.concatenate([s.robot_start, s.robot_goal]), robot)
         np.testing.assert_array_equal(s.pos, humans[:, :2])
         np.testing.assert_array_equal(s.radius, humans[:, 2])

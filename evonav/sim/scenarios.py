@@ -201,19 +201,55 @@ def sample_new_goal(rng: EpisodeStream, cfg: SimConfig, i: int, robot_pos: np.nd
     return np.array([x, y])
 
 
+@njit(cache=True)
+def _goal_changes(buf, start, chance, rc, robot_pos, robot_goal, robot_radius, pos, goal, radius,
+                  v_pref, margin, max_tries, changed):
+    """All goal changes of one env on ``goal`` (a scratch copy). Returns (next index, number
+    changed, status) with status as in :func:`_circle_point`."""
+    p = start
+    m = 0
+    h = pos.shape[0]
+    for i in range(h):
+        if v_pref[i] == 0:
+            continue
+        if p + 1 > buf.shape[0]:
+            return start, 0, -1
+        u = buf[p]
+        p += 1
+        if u <= chance:
+            p2, x, y, st = _circle_point(buf, p, radius[i], rc, False, v_pref[i], robot_pos,
+                                         robot_goal, robot_radius, pos, goal, radius, h, margin,
+                                         i, max_tries)
+            if st != 1:
+                return start if st == -1 else p2, 0, st
+            p = p2
+            goal[i, 0] = x
+            goal[i, 1] = y
+            changed[m] = i
+            m += 1
+    return p, m, 1
+
+
 def goal_changes(rng: EpisodeStream, cfg: SimConfig, robot_pos: np.ndarray,
                  robot_goal: np.ndarray, pos: np.ndarray, goal: np.ndarray, radius: np.ndarray,
                  v_pref: np.ndarray) -> list[int]:
     """Random goal changes of one env, in place on ``goal`` (H, 2): each human in index order
-    changes its goal with chance ``goal_change_chance``. Returns the indices that changed."""
-    changed = []
-    for i in range(pos.shape[0]):
-        if v_pref[i] == 0:
+    changes its goal with chance ``goal_change_chance`` (one draw each), the new goal drawn as in
+    :func:`sample_new_goal`. Returns the indices that changed."""
+    changed = np.empty(pos.shape[0], np.int64)
+    while True:
+        g = goal.copy()
+        p, m, st = _goal_changes(rng.buf, rng.pos, cfg.goal_change_chance, cfg.circle_radius,
+                                 robot_pos, robot_goal, cfg.robot_radius, pos, g, radius, v_pref,
+                                 cfg.discomfort_dist, cfg.max_spawn_tries, changed)
+        if st == -1:
+            rng.grow(max(4 * _CHUNK, 2 * rng.buf.shape[0]))
             continue
-        if rng.next() <= cfg.goal_change_chance:
-            goal[i] = sample_new_goal(rng, cfg, i, robot_pos, robot_goal, pos, goal, radius, v_pref)
-            changed.append(i)
-    return changed
+        if st == 0:
+            raise ScenarioError(f"could not place a new goal after {cfg.max_spawn_tries} tries")
+        rng.pos = p
+        goal[:] = g
+        return changed[:m].tolist()
 
 
 @dataclass
@@ -240,16 +276,48 @@ def initial_scene(rng: EpisodeStream, cfg: SimConfig) -> InitialScene:
     radius = np.zeros(h)
     v_pref = np.zeros(h)
     nd = np.full(h, np.nan)
-    for i in range(h):
-        if cfg.randomize_attributes:
-            nd[i] = rng.uniform(*cfg.orca_neighbor_dist_range)
-            v_pref[i] = rng.uniform(*cfg.human_v_pref_range)
-            radius[i] = rng.uniform(*cfg.human_radius_range)
+    ndr, vpr, rr = cfg.orca_neighbor_dist_range, cfg.human_v_pref_range, cfg.human_radius_range
+    while True:
+        p, st = _initial_humans(rng.buf, rng.pos, bool(cfg.randomize_attributes), ndr[0],
+                                ndr[1] - ndr[0], vpr[0], vpr[1] - vpr[0], rr[0], rr[1] - rr[0],
+                                float(cfg.human_v_pref), float(cfg.human_radius),
+                                cfg.circle_radius, cfg.spawn_noise, start, rgoal,
+                                cfg.robot_radius, cfg.discomfort_dist, cfg.max_spawn_tries,
+                                pos, goal, radius, v_pref, nd)
+        if st == -1:
+            rng.grow(max(4 * _CHUNK, 2 * rng.buf.shape[0]))
+            continue
+        if st == 0:
+            raise ScenarioError(f"could not place a human after {cfg.max_spawn_tries} tries")
+        rng.pos = p
+        return InitialScene(start, rgoal, pos, goal, radius, v_pref, nd)
+
+
+@njit(cache=True)
+def _initial_humans(buf, start, randomize, nd_lo, nd_rng, vp_lo, vp_rng, r_lo, r_rng, vp_fixed,
+                    r_fixed, rc, noise, robot_pos, robot_goal, robot_radius, margin, max_tries,
+                    pos, goal, radius, v_pref, nd):
+    """The initial humans one after the other (attributes, then rejection tries), written into
+    the output arrays. Returns (next index, status) with status as in :func:`_circle_point`."""
+    p = start
+    for i in range(pos.shape[0]):
+        if randomize:
+            if p + 3 > buf.shape[0]:
+                return start, -1
+            nd[i] = nd_lo + nd_rng * buf[p]
+            v_pref[i] = vp_lo + vp_rng * buf[p + 1]
+            radius[i] = r_lo + r_rng * buf[p + 2]
+            p += 3
         else:
-            v_pref[i] = cfg.human_v_pref
-            radius[i] = cfg.human_radius
-        x, y = _point(rng, cfg, float(radius[i]), True, cfg.spawn_noise, start, rgoal, pos, goal,
-                      radius, i, -1)
-        pos[i] = x, y
-        goal[i] = -x, -y
-    return InitialScene(start, rgoal, pos, goal, radius, v_pref, nd)
+            v_pref[i] = vp_fixed
+            radius[i] = r_fixed
+        p2, x, y, st = _circle_point(buf, p, radius[i], rc, True, noise, robot_pos, robot_goal,
+                                     robot_radius, pos, goal, radius, i, margin, -1, max_tries)
+        if st != 1:
+            return (start if st == -1 else p2), st
+        p = p2
+        pos[i, 0] = x
+        pos[i, 1] = y
+        goal[i, 0] = -x
+        goal[i, 1] = -y
+    return p, 1
