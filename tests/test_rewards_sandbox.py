@@ -203,3 +203,62 @@ def test_closed_pool_refuses(batch):
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+_CHILD = r"""
+import json, os, sys
+from evonav.rewards.sandbox import SandboxLimits, apply_process_limits
+mode = sys.argv[1]
+out = {}
+if mode == "strict":
+    rep = apply_process_limits(SandboxLimits(memory_mb=256))
+else:  # the documented training profile: keep root, threads, a few fds, capped file writes
+    rep = apply_process_limits({"memory_mb": 256, "drop_privileges": False}, spare_fds=8,
+                               allow_threads=True, fsize_mb=1)
+out["report"] = rep.to_dict()
+def attempt(name, f):
+    try:
+        f(); out[name] = "ALLOWED"
+    except (OSError, MemoryError) as e:
+        out[name] = "blocked: " + type(e).__name__
+def fork():
+    pid = os.fork()
+    if pid == 0:
+        os._exit(0)
+    os.waitpid(pid, 0)
+def write_small():
+    with open(sys.argv[2], "wb") as f:
+        f.write(b"x" * 100)
+def write_big():
+    with open(sys.argv[2] + ".big", "wb") as f:
+        f.write(b"x" * (2 << 20))
+attempt("fork", fork)
+attempt("write_small", write_small)
+attempt("write_big", write_big)
+attempt("alloc", lambda: bytearray(1 << 30))
+os.write(1, json.dumps(out).encode())
+"""
+
+
+@pytest.mark.parametrize("mode", ["strict", "training"])
+def test_apply_process_limits_in_a_child(tmp_path, mode):
+    import json
+    import subprocess
+    import sys
+
+    target = tmp_path / "out.bin"
+    os.chmod(tmp_path, 0o777)
+    p = subprocess.run([sys.executable, "-c", _CHILD, mode, str(target)], capture_output=True,
+                       timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr.decode()[-2000:]
+    out = json.loads(p.stdout)
+    assert out["alloc"].startswith("blocked")
+    assert out["write_big"].startswith("blocked")
+    if mode == "strict":
+        assert out["fork"].startswith("blocked") and out["write_small"].startswith("blocked")
+        assert out["report"]["nproc"] == 0 and out["report"]["fsize"] == 0
+    else:
+        assert out["write_small"] == "ALLOWED" and target.stat().st_size == 100
+        assert out["report"]["nproc"] is None
+        if IS_ROOT:
+            assert out["fork"] == "ALLOWED"  # root keeps fork unless privileges are dropped

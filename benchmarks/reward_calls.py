@@ -1,0 +1,103 @@
+"""Reward-call throughput: the seed and CrowdNav++ rewards through the sandbox (whole episodes
+per request) versus a plain in-process call, measured in the same run.
+
+    .venv/bin/python benchmarks/reward_calls.py [--episodes 24] [--steps 150] [--humans 20]
+                                                [--repeats 5]
+
+Rows (calls/s, best of ``repeats``):
+  plain      compile once, call fn(inst, traj) over every frame in this process (reference;
+             frames built from the same read-only packed episodes the workers use)
+  plain-rec  episode_rewards_inprocess(fn, record) per record (packs each record per call)
+  guarded    GuardedReward in this process (AST check, restricted namespace, per-call timer,
+             output checks): what RL training pays
+  sandbox-1  SandboxPool(workers=1).evaluate on a pre-loaded EpisodeBatch (parent wall clock)
+  sandbox-2  SandboxPool(workers=2).evaluate_many over two candidates (aggregate; needs 2 cores)
+The target is sandbox-1 >= 50 % of plain.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+from evonav.rewards import (CROWDNAV_REWARD_SOURCE, SEED_REWARD_SOURCE, EpisodeBatch,
+                            GuardedReward, SandboxPool, episode_rewards_inprocess,
+                            load_candidate, synthetic_episode)
+from evonav.rewards.builtin import compile_trusted
+from evonav.rewards.episodes import freeze_episode, frame, num_steps
+
+
+def _best(f, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=24)
+    ap.add_argument("--steps", type=int, default=150)
+    ap.add_argument("--humans", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+
+    recs = [synthetic_episode(s, steps=args.steps, humans=args.humans, stop_at_outcome=False)
+            for s in range(args.episodes)]
+    batch = EpisodeBatch.from_records(recs)
+    frozen = [freeze_episode(e) for e in batch.episodes]
+    calls = batch.total_steps
+    print(f"{len(recs)} episodes x {args.steps} steps, H={args.humans}: {calls} calls per pass; "
+          f"{os.cpu_count()} CPUs; load average {os.getloadavg()[0]:.2f}")
+    print(f"{'reward':10s} {'path':10s} {'seconds':>9s} {'calls/s':>10s} {'vs plain':>9s}")
+    with SandboxPool(workers=1) as p1, SandboxPool(workers=2) as p2:
+        for name, src in (("seed", SEED_REWARD_SOURCE), ("crowdnav", CROWDNAV_REWARD_SOURCE)):
+            fn = compile_trusted(src)
+            cand = load_candidate(src)
+            guard = GuardedReward(cand)
+
+            def plain() -> None:
+                for ep in frozen:
+                    for t in range(1, num_steps(ep) + 1):
+                        float(fn(*frame(ep, t)))
+
+            def plain_rec() -> None:
+                for r in recs:
+                    episode_rewards_inprocess(fn, r)
+
+            def guarded() -> None:
+                for ep in batch.episodes:
+                    for t in range(1, num_steps(ep) + 1):
+                        guard(*frame(ep, t))
+
+            def sandbox1() -> None:
+                res = p1.evaluate(cand, batch)
+                assert res.ok, res.error
+
+            def sandbox2() -> None:
+                out = p2.evaluate_many([cand, cand], batch)
+                assert all(r.ok for r in out)
+
+            sandbox1()
+            sandbox2()  # load the batch into every worker first
+            paths = [("plain", plain, calls), ("plain-rec", plain_rec, calls),
+                     ("guarded", guarded, calls), ("sandbox-1", sandbox1, calls),
+                     ("sandbox-2", sandbox2, 2 * calls)]
+            best = {p: float("inf") for p, _, _ in paths}
+            for _ in range(args.repeats):  # interleaved, so load changes hit every path alike
+                for path, f, _ in paths:
+                    best[path] = min(best[path], _best(f, 1))
+            t_plain = best["plain"]
+            rows = [(path, best[path], n) for path, _, n in paths]
+            guard.close()
+            for path, secs, n in rows:
+                rate = n / secs
+                print(f"{name:10s} {path:10s} {secs:9.3f} {rate:10.0f} "
+                      f"{rate / (calls / t_plain):8.0%}")
+
+
+if __name__ == "__main__":
+    main()
