@@ -397,13 +397,8 @@ class World:
                                                    self.human_radius, act, self._reached):
             for b in np.nonzero(self._reached.any(axis=1))[0].tolist():
                 for i in range(self.num_humans):
-                    if not self._reached[b, i]:
-                        continue
-                    # CrowdNav++ re-tests each human after earlier replacements in the same loop
-                    d = self.human_goal[b, i] - self.human_pos[b, i]
-                    if not np.hypot(d[0], d[1]) < self.human_radius[b, i]:
-                        continue
-                    self._respawn(b, i)
+                    if self._reached[b, i]:
+                        self._respawn(b, i)   # index order, as CrowdNav++'s loop
 
     def _respawn(self, b: int, i: int) -> None:
         cfg = self.config
