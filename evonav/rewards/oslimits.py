@@ -188,7 +188,12 @@ def apply_process_limits(memory_mb: float | None = 1024.0, cpu_s: float | None =
     cpu_soft = set_cpu_allowance(cpu_s) if cpu_s is not None else None
     if _libc().prctl(_PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) != 0:  # pragma: no cover
         raise OSError(ctypes.get_errno(), "prctl(PR_SET_NO_NEW_PRIVS) failed")
-    dropped = drop_root() if drop_privileges else False
+    dropped = False
+    if drop_privileges:
+        try:
+            dropped = drop_root()
+        except PermissionError as e:  # e.g. a container without CAP_SETUID
+            notes.append(f"could not drop root privileges: {e}")
     if os.geteuid() == 0:
         notes.append("running as root: RLIMIT_NPROC does not bind, fork is not blocked")
     nproc = None
