@@ -131,3 +131,22 @@ def test_sb3_ppo_runs_on_the_vec_env(tmp_path):
     assert model.num_timesteps >= 64
     act, _ = model.predict(env.reset(), deterministic=True)
     assert act.shape == (2, 2)
+
+
+def test_terminal_observation_and_record_consistency():
+    env = CrowdNavVecEnv(1, SMALL, seeds=[555], record=True)
+    env.reset()
+    while True:
+        _, _, dones, infos = env.step(np.array([[0.8, 0.9]]))
+        if dones[0]:
+            break
+    rec = env.pop_records()[0]
+    term = infos[0]["terminal_observation"]
+    np.testing.assert_allclose(term["robot_node"][:2], rec.robot_pos[-1], atol=1e-5)
+    np.testing.assert_allclose(rec.robot_vel[1:], np.tile([0.8, 0.9], (rec.num_steps, 1))
+                               / np.hypot(0.8, 0.9))
+    np.testing.assert_allclose(np.diff(rec.robot_pos, axis=0), rec.robot_vel[1:] * 0.25, atol=1e-12)
+    assert rec.robot_vel[0].tolist() == [0.0, 0.0]
+    assert infos[0]["episode"]["l"] == rec.num_steps
+    assert infos[0]["episode"]["r"] == pytest.approx(rec.rewards.sum(), abs=1e-4)
+    assert rec.outcome == infos[0]["outcome"] and rec.seed == 555
