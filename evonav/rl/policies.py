@@ -83,9 +83,10 @@ class ExtractorWidths:
 
 #: CrowdNav++ widths (robot 256, human 128/512, 8 heads, spatial 256, attention 64, GRU in 64+64).
 PAPER_WIDTHS = ExtractorWidths()
-#: Narrow widths for the 2-core laptop preset.
-LAPTOP_WIDTHS = ExtractorWidths(robot_dim=64, hh_hidden=32, attn_dim=64, n_heads=4,
-                                spatial_dim=64, rh_dim=32, core_in=32)
+#: Narrow widths for the 2-core laptop preset (32 everywhere: twice the training throughput of
+#: 64, benchmarks/training_throughput.py).
+LAPTOP_WIDTHS = ExtractorWidths(robot_dim=32, hh_hidden=32, attn_dim=32, n_heads=2,
+                                spatial_dim=32, rh_dim=16, core_in=32)
 #: Stage II proxy: no human-human attention, tiny widths.
 PROXY_WIDTHS = ExtractorWidths(robot_dim=32, hh_hidden=32, attn_dim=32, n_heads=1,
                                spatial_dim=32, rh_dim=16, core_in=32, hh_attention=False)

@@ -1,0 +1,159 @@
+"""Training throughput (env-steps/s) of the RL policies on the real simulator, next to references
+measured in the same run: the env alone (random actions) and SB3's default MultiInputPolicy PPO
+(flatten + 64-64 MLP) with the same PPO settings.
+
+    .venv/bin/python benchmarks/training_throughput.py                # all rows, 1 torch thread
+    .venv/bin/python benchmarks/training_throughput.py --threads 2 --rows proxy,laptop
+    .venv/bin/python benchmarks/training_throughput.py --quick        # fewer steps per row
+
+Each row: a fresh model on ``CrowdNavVecEnv`` (20 humans, CrowdNav++ reward), one warm-up
+rollout, then ``model.learn(steps)`` timed with the wall clock. Targets (issue 7): laptop-width
+CrowdNav++-class >= 3,000 env-steps/s, paper width >= 800. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Row:
+    key: str
+    label: str
+    algo: str | dict
+    policy: str | dict | None  # None = SB3 MultiInputPolicy reference
+    steps: int
+    target: float | None = None
+
+
+def rows(quick: bool) -> list[Row]:
+    from evonav.rl.policies import POLICY_PRESETS
+
+    lap = POLICY_PRESETS["crowdnav_laptop"].to_dict()
+    lap_none = dict(lap, name="crowdnav_laptop_none", recurrence="none")
+    pap_none = dict(POLICY_PRESETS["crowdnav_paper"].to_dict(), name="crowdnav_paper_none",
+                    recurrence="none")
+    lap64 = dict(lap, name="crowdnav_laptop64",
+                 widths=dict(lap["widths"], robot_dim=64, attn_dim=64, n_heads=4, spatial_dim=64,
+                             rh_dim=32))
+    fast = {"preset": "ppo_laptop", "n_epochs": 2, "n_minibatches": 2}
+    q = 4 if quick else 1
+    return [
+        Row("mlp", "SB3 MultiInputPolicy PPO (reference), ppo_laptop", "ppo_laptop", None, 32768 // q),
+        Row("proxy", "proxy A2C (Stage II), a2c_proxy", "a2c_proxy", "proxy_a2c", 16384 // q),
+        Row("laptop", "CrowdNav++-class laptop, framestack, ppo_laptop", "ppo_laptop",
+            "crowdnav_laptop", 16384 // q, 3000),
+        Row("laptop_none", "CrowdNav++-class laptop, no recurrence, ppo_laptop", "ppo_laptop",
+            lap_none, 16384 // q, 3000),
+        Row("laptop64", "CrowdNav++-class width 64, framestack, ppo_laptop", "ppo_laptop",
+            lap64, 16384 // q, 3000),
+        Row("laptop_fast", "CrowdNav++-class laptop, framestack, ppo_laptop 2 epochs", fast,
+            "crowdnav_laptop", 16384 // q, 3000),
+        Row("laptop_gru", "CrowdNav++-class laptop, GRU (RecurrentPPO), ppo_laptop", "ppo_laptop",
+            "crowdnav_laptop_gru", 8192 // q, 3000),
+        Row("paper_none", "CrowdNav++-class paper width, no recurrence, ppo_paper", "ppo_paper",
+            pap_none, 1920 // q, 800),
+        Row("paper_ff", "CrowdNav++-class paper width, framestack, ppo_paper", "ppo_paper",
+            "crowdnav_paper_ff", 1920 // q, 800),
+        Row("paper_gru", "CrowdNav++-class paper width, GRU (RecurrentPPO), ppo_paper",
+            "ppo_paper", "crowdnav_paper", 960 // q, 800),
+    ]
+
+
+def env_only(num_envs: int, steps: int) -> float:
+    from evonav.sim.config import SimConfig
+    from evonav.sim.env import CrowdNavVecEnv
+
+    env = CrowdNavVecEnv(num_envs, SimConfig(), seed=0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (64, num_envs, 2))
+    for i in range(20):
+        env.step(acts[i % 64])
+    n = max(1, steps // num_envs)
+    t = time.perf_counter()
+    for i in range(n):
+        env.step(acts[i % 64])
+    return n * num_envs / (time.perf_counter() - t)
+
+
+def measure(row: Row, seed: int = 0) -> tuple[float, float, int]:
+    """(env-steps/s, wall s, steps) of ``model.learn(row.steps)`` after one warm-up rollout."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from evonav.rl.policies import get_policy_config, wrap_env_for_policy
+    from evonav.rl.train import build_model, finite_action_space, get_algo_config
+    from evonav.sim.config import SimConfig
+    from evonav.sim.env import CrowdNavVecEnv
+
+    acfg = get_algo_config(row.algo)
+    env = VecMonitor(finite_action_space(CrowdNavVecEnv(acfg.num_envs, SimConfig(), seed=seed)))
+    if row.policy is None:
+        model = PPO("MultiInputPolicy", env, learning_rate=acfg.learning_rate, n_steps=acfg.n_steps,
+                    batch_size=acfg.rollout_steps // acfg.n_minibatches, n_epochs=acfg.n_epochs,
+                    gamma=acfg.gamma, gae_lambda=acfg.gae_lambda, clip_range=acfg.clip_range,
+                    seed=seed, device="cpu")
+    else:
+        pcfg = get_policy_config(row.policy)
+        env = wrap_env_for_policy(env, pcfg)
+        model = build_model(acfg, pcfg, env, seed=seed)
+    model.set_logger(configure(None, []))
+    model.learn(acfg.rollout_steps)  # warm-up (numba caches, allocator)
+    t = time.perf_counter()
+    model.learn(row.steps, reset_num_timesteps=True)
+    wall = time.perf_counter() - t
+    steps = int(model.num_timesteps)
+    return steps / wall, wall, steps
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch.set_num_threads (default 1; 2 threads collapse on a busy 2-core box)")
+    ap.add_argument("--rows", default="all", help="comma list of row keys, or 'all'")
+    ap.add_argument("--quick", action="store_true", help="a quarter of the steps per row")
+    args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    all_rows = rows(args.quick)
+    keys = [r.key for r in all_rows]
+    want = keys if args.rows == "all" else [k.strip() for k in args.rows.split(",")]
+    bad = [k for k in want if k not in keys]
+    if bad:
+        print(f"unknown rows {bad}; choose from {keys}", file=sys.stderr)
+        return 2
+    if "mlp" not in want:
+        want = ["mlp"] + want  # the reference is always measured in the same run
+    print(f"torch threads {args.threads}, cpus {os.cpu_count()}, load {os.getloadavg()[0]:.2f}")
+    env16 = env_only(16, 16384)
+    print(f"env only (16 envs, random actions): {env16:,.0f} env-steps/s")
+    print()
+    hdr = f"{'row':<12} {'env-steps/s':>12} {'x ref':>7} {'target':>8} {'wall s':>7} {'steps':>7}  what"
+    print(hdr)
+    print("-" * len(hdr))
+    ref = None
+    for r in all_rows:
+        if r.key not in want:
+            continue
+        sps, wall, steps = measure(r)
+        if r.key == "mlp":
+            ref = sps
+        tgt = f"{r.target:,.0f}" if r.target else "-"
+        rel = sps / ref if ref else float("nan")
+        print(f"{r.key:<12} {sps:>12,.0f} {rel:>7.2f} {tgt:>8} {wall:>7.1f} {steps:>7}  {r.label}",
+              flush=True)
+    print(f"\nload at end {os.getloadavg()[0]:.2f} (the machine is shared: compare rows of one run)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
