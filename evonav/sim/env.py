@@ -149,6 +149,8 @@ class CrowdNavVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.num_envs, 2):
+            if a.size != 2 * self.num_envs:
+                raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
             a = a.reshape(self.num_envs, 2)
         self._actions = a
 
