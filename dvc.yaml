@@ -71,3 +71,59 @@ stages:
     metrics:
       - out/stage1_metrics.json:
           cache: false
+
+  stage2:
+    cmd: mkdir -p out/stage2 && papermill --log-level WARNING notebooks/stage2.ipynb out/stage2/stage2.ipynb
+      -p params_path params.yaml -p outdir out/stage2
+      && cp out/stage2/metrics.json out/stage2_metrics.json
+    deps:
+      - notebooks/stage2.ipynb
+      - evonav/stages/stage2.py
+      - evonav/stages/_refine.py
+      - evonav/search
+      - evonav/rl
+      - evonav/sim
+      - evonav/rewards
+      - evonav/llm
+      - out/stage1/population.json
+    params:
+      - preset
+      - seed
+      - sim
+      - eval
+      - stage2
+      - llm
+    outs:
+      - out/stage2:
+          persist: true
+    metrics:
+      - out/stage2_metrics.json:
+          cache: false
+
+  stage3:
+    cmd: mkdir -p out/stage3 && papermill --log-level WARNING notebooks/stage3.ipynb out/stage3/stage3.ipynb
+      -p params_path params.yaml -p outdir out/stage3
+      && cp out/stage3/metrics.json out/stage3_metrics.json
+    deps:
+      - notebooks/stage3.ipynb
+      - evonav/stages/stage3.py
+      - evonav/stages/_refine.py
+      - evonav/search
+      - evonav/rl
+      - evonav/sim
+      - evonav/rewards
+      - evonav/llm
+      - out/stage2/population.json
+    params:
+      - preset
+      - seed
+      - sim
+      - eval
+      - stage3
+      - llm
+    outs:
+      - out/stage3:
+          persist: true
+    metrics:
+      - out/stage3_metrics.json:
+          cache: false

@@ -40,6 +40,32 @@ stage1:                   # evolution via analytical rules
     progress_bin: 0.0
     constant_reward_score: 0.0
 
+stage2:                   # lightweight proxy rollouts (A2C proxy)
+  input: out/stage1/population.json
+  population: 8           # the top candidates of Stage I that enter (null = all N)
+  rounds: 4               # G2
+  train_steps: 8000       # K2 env-steps per training
+  algo: a2c_proxy
+  policy: proxy_a2c
+  train_seeds: [0]
+  eval_episodes: 50       # E2 (stage2 seed manifest)
+  horizon_steps: 100      # T_short
+  workers: 2
+  timeout_s: 900
+
+stage3:                   # full refinement (CrowdNav++-class attention policy, PPO)
+  input: out/stage2/population.json
+  population: 4
+  rounds: 2               # G3
+  train_steps: 150000     # K3
+  algo: ppo_laptop
+  policy: crowdnav_laptop
+  train_seeds: [0]
+  eval_episodes: 100      # E3 (stage3 seed manifest), full-length episodes
+  human_nums: [20, 5, 10, 15]
+  workers: 2
+  timeout_s: 1800
+
 llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers
   proposer: offline       # offline | openai
   mode: auto              # record | replay | auto

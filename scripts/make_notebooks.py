@@ -55,6 +55,40 @@ SPECS: dict[str, dict] = {
             "print(pop['candidates'][0]['source'])",
         ],
     },
+    "stage2": {
+        "title": "Stage II: lightweight proxy rollouts",
+        "text": "Each Stage I candidate trains a fresh lightweight A2C proxy for K2 steps per "
+                "round; its metric tuple M(r) = (SR, NT, PL, ITR, SD) (+ CR, TR) on E2 short "
+                "episodes goes back to the proposer, which edits the code. After G2 rounds the "
+                "proposer ranks the candidates (R2).",
+        "show": [
+            "result",
+            "import json, pandas as pd\n"
+            "pd.DataFrame(json.load(open(f'{outdir}/population.json'))['ranking'])",
+            "pd.read_csv(f'{outdir}/history.csv')",
+            "from IPython.display import Image\nImage(filename=f'{outdir}/round_metrics.png')",
+            "Image(filename=f'{outdir}/learning_curves.png')",
+            "pd.read_csv(f'{outdir}/costs.csv').groupby('round')[['env_steps', 'wall_s', 'cpu_s']].sum()",
+        ],
+    },
+    "stage3": {
+        "title": "Stage III: final refinement",
+        "text": "Full policies (CrowdNav++-class attention policy, PPO) are trained for K3 steps per "
+                "candidate and round, evaluated on E3 full episodes at every human count, refined "
+                "from their metrics, and ranked (R3). The best reward, its policy and evaluation "
+                "are saved under `best/`; an untrained policy of the same architecture is the floor.",
+        "show": [
+            "result",
+            "import json, pandas as pd\n"
+            "pd.DataFrame(json.load(open(f'{outdir}/population.json'))['ranking'])",
+            "best = json.load(open(f'{outdir}/best/evaluation.json'))\npd.DataFrame(best['per_h'])",
+            "print(f\"best SR {result['best_SR']:.3f} vs untrained SR {result['untrained_SR']:.3f}: \"\n"
+            "      f\"{'beats' if result['best_beats_untrained_SR'] else 'does NOT beat'} the untrained policy\")",
+            "from IPython.display import Image\nImage(filename=f'{outdir}/round_metrics.png')",
+            "Image(filename=f'{outdir}/learning_curves.png')",
+            "print(open(f'{outdir}/best/reward.py').read())",
+        ],
+    },
 }
 
 

@@ -67,3 +67,40 @@ def plot_convergence(rows: Sequence[dict], path: str | Path, title: str = "Stage
     ax.grid(alpha=0.3)
     ax.legend()
     return _save(fig, path)
+
+
+def plot_round_metrics(history: Any, path: str | Path, title: str = "",
+                       metrics: Sequence[str] = ("SR", "CR", "TR", "ITR")) -> Path:
+    """Per-round metric trajectories of every lineage (rows of ``RefineSearch.history_table()``)."""
+    fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.0), squeeze=False)
+    for ax, m in zip(axes[0], metrics):
+        for k, g in history.groupby("lineage"):
+            ax.plot(g["round"], g[m].astype(float), marker="o", label=f"c{int(k):02d}")
+        ax.set_title(m)
+        ax.set_xlabel("round")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=6)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_learning_curves(population: Sequence[Any], path: str | Path, title: str = "") -> Path:
+    """Training curves (episode return and success rate vs env-steps) of a population; each
+    individual carries its trainings under ``extra["train"][i]["curve"]``."""
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
+    for ind in population:
+        for run in ind.extra.get("train", []):
+            c = run.get("curve") or []
+            if not c:
+                continue
+            x = [r["env_steps"] for r in c]
+            a1.plot(x, [r.get("ep_rew_mean") for r in c], lw=1, label=ind.id)
+            a2.plot(x, [r.get("SR") for r in c], lw=1, label=ind.id)
+    a1.set_title("episode return (train)")
+    a2.set_title("success rate (train)")
+    for a in (a1, a2):
+        a.set_xlabel("env-steps")
+        a.grid(alpha=0.3)
+    a1.legend(fontsize=6)
+    fig.suptitle(title)
+    return _save(fig, path)

@@ -6,10 +6,7 @@ finished generation. A folder made with other settings or another dataset is cle
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -23,29 +20,10 @@ from evonav.search.evaluate1 import DatasetEvaluator
 from evonav.search.population import Individual
 from evonav.search.score1 import RulesConfig
 from evonav.search.stage1 import Stage1Config, Stage1Search
+from evonav.stages._common import fingerprint, prepare_persistent_folder
 
 SEARCH_KEYS = ("population", "generations", "elites", "mutation", "crossover", "restart",
                "max_repairs")
-
-
-def _fingerprint(params: dict[str, Any], dataset_dir: Path, setting: str) -> str:
-    meta = (dataset_dir / f"{setting}.meta.json").read_bytes()
-    blob = json.dumps({"stage1": params["stage1"], "llm": params.get("llm"),
-                       "seed": params.get("seed")}, sort_keys=True).encode() + meta
-    return hashlib.sha256(blob).hexdigest()[:16]
-
-
-def _prepare_folder(outdir: Path, fingerprint: str, log) -> None:
-    """Keep a resumable folder made by the same settings; clear one made by others."""
-    fp = outdir / "fingerprint.txt"
-    if fp.exists() and fp.read_text().strip() != fingerprint:
-        log("output folder was made with other settings or data: starting afresh")
-        for p in outdir.iterdir():
-            if p.name in ("log.txt",):
-                continue
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
-    outdir.mkdir(parents=True, exist_ok=True)
-    fp.write_text(fingerprint + "\n")
 
 
 def reference_scores(evaluator: DatasetEvaluator) -> dict[str, Any]:
@@ -63,7 +41,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike) -> dict[str, Any]:
     dataset_dir = Path(s1.get("dataset", "data/trajectories"))
     setting = s1.get("setting", "random")
     with start_run(outdir, stage="stage1", params=params) as r:
-        _prepare_folder(outdir, _fingerprint(params, dataset_dir, setting), r.log)
+        fp = fingerprint(params, ("stage1", "llm", "seed"), [dataset_dir / f"{setting}.meta.json"])
+        prepare_persistent_folder(outdir, fp, r.log)
         ds = TrajectoryDataset.load(dataset_dir, setting)
         if s1.get("scenarios"):
             ds = ds.subset(int(s1["scenarios"]))

@@ -1,0 +1,43 @@
+"""Helpers shared by the search stages (persistent, resumable output folders; inputs)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+from evonav.search.population import Individual
+
+
+def fingerprint(params: Mapping[str, Any], groups: Iterable[str], files: Iterable[Path] = ()) -> str:
+    """Hash of the named params groups plus the bytes of input files."""
+    h = hashlib.sha256(json.dumps({g: params.get(g) for g in groups}, sort_keys=True,
+                                  default=repr).encode())
+    for f in files:
+        h.update(Path(f).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def prepare_persistent_folder(outdir: Path, fp: str, log: Callable[[str], None]) -> None:
+    """Keep a resumable folder made with the same fingerprint; clear one made otherwise.
+
+    The stages' outs are DVC ``persist: true`` so a killed run can resume; a folder left by other
+    settings or inputs must not be resumed from."""
+    marker = outdir / "fingerprint.txt"
+    if marker.exists() and marker.read_text().strip() != fp:
+        log("output folder was made with other settings or inputs: starting afresh")
+        for p in outdir.iterdir():
+            if p.name == "log.txt":
+                continue
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    outdir.mkdir(parents=True, exist_ok=True)
+    marker.write_text(fp + "\n")
+
+
+def load_ranked_population(path: str | Path, n: int | None = None) -> list[Individual]:
+    """The ranked candidates a previous stage wrote to ``population.json`` (best first)."""
+    d = json.loads(Path(path).read_text())
+    pop = [Individual.from_dict(c) for c in d["candidates"]]
+    return pop[:n] if n else pop

@@ -1,0 +1,18 @@
+"""Stage ``stage2``: lightweight proxy rollouts on Stage I's evolved candidates (params
+``stage2``, ``eval``, ``sim``, ``llm``, ``seed``). Persistent output: a killed run resumes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from evonav.search.stage2 import config_from_params
+from evonav.stages._refine import run_refine_stage
+
+
+def run(params: dict[str, Any], outdir: str | os.PathLike) -> dict[str, Any]:
+    s = params["stage2"]
+    return run_refine_stage(params, outdir, stage="stage2", config=config_from_params(params),
+                            input_path=Path(s.get("input", "out/stage1/population.json")),
+                            population=s.get("population"))

@@ -1,0 +1,64 @@
+"""Stage ``stage3``: full refinement of Stage II's candidates (params ``stage3``, ``eval``,
+``sim``, ``llm``, ``seed``), the final ranking R3, and the best reward with its trained policy and
+evaluation. Also evaluates an untrained policy of the same architecture on the same scenarios
+(the floor a trained policy must beat)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from evonav.runrecord import write_json
+from evonav.search.refine import RefineConfig, RefineSearch
+from evonav.search.stage3 import config_from_params
+from evonav.stages._refine import run_refine_stage
+
+
+def untrained_summary(cfg: RefineConfig, folder: Path) -> dict[str, Any]:
+    """Evaluate a freshly initialised policy (no learning) on the stage's scenarios at
+    ``human_nums[0]``; returns its summary row."""
+    from evonav.rl.evaluate import SB3RobotPolicy, evaluate_model
+    from evonav.rl.policies import get_policy_config, wrap_env_for_policy
+    from evonav.rl.train import build_model, default_env_factory, get_algo_config, resolve_sim_config
+    from evonav.sim.manifest import make_manifest
+
+    sim = resolve_sim_config(cfg.sim or None)
+    algo, pol = get_algo_config(cfg.algo), get_policy_config(cfg.policy)
+    env = wrap_env_for_policy(default_env_factory(sim, algo.num_envs, "crowdnav", 0), pol)
+    model = build_model(algo, pol, env, seed=int(cfg.train_seeds[0]))
+    seeds = make_manifest(cfg.stage, cfg.eval_episodes).seeds
+    _, summary = evaluate_model(SB3RobotPolicy(model, pol, name="untrained"), seeds, sim,
+                                human_nums=[cfg.human_nums[0]])
+    env.close()
+    folder.mkdir(parents=True, exist_ok=True)
+    summary.to_csv(folder / "untrained_summary.csv", index=False)
+    return summary.iloc[0].to_dict()
+
+
+def _after(cfg: RefineConfig):
+    def after(search: RefineSearch, final, ranking, run) -> dict[str, Any]:
+        out = search.outdir / "best"
+        out.mkdir(parents=True, exist_ok=True)
+        best = final[0]
+        (out / "reward.py").write_text(best.source)
+        trains = best.extra.get("train", [])
+        for t in trains:
+            if t.get("model_path") and os.path.exists(t["model_path"]):
+                shutil.copy2(t["model_path"], out / f"model_seed{t['seed']}.zip")
+        write_json(out / "evaluation.json", {"id": best.id, "metrics": best.metrics,
+                                             "per_h": best.extra.get("per_h")})
+        unt = untrained_summary(cfg, out)
+        run.log("untrained SR=%.3f vs best SR=%s", unt["SR"], (best.metrics or {}).get("SR"))
+        return {"untrained_SR": float(unt["SR"]), "untrained_CR": float(unt["CR"]),
+                "best_beats_untrained_SR": bool((best.metrics or {}).get("SR", 0) > unt["SR"])}
+    return after
+
+
+def run(params: dict[str, Any], outdir: str | os.PathLike) -> dict[str, Any]:
+    s = params["stage3"]
+    cfg = config_from_params(params)
+    return run_refine_stage(params, outdir, stage="stage3", config=cfg,
+                            input_path=Path(s.get("input", "out/stage2/population.json")),
+                            population=s.get("population"), after=_after(cfg))

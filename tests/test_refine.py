@@ -1,0 +1,140 @@
+"""The Stage II/III refinement loop with injected training/evaluation (fast, deterministic), plus
+the real default_evaluate/default_train path through one tiny training."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+
+import pytest
+
+from evonav.llm.factory import make_proposer
+from evonav.rewards.builtin import SEED_REWARD_SOURCE
+from evonav.search.population import Individual
+from evonav.search.refine import RefineConfig, RefineSearch, focus_note, training_tasks
+
+
+@dataclass
+class FakeRun:
+    seed: int
+    ok: bool = True
+    env_steps: int = 100
+    wall_s: float = 1.0
+    cpu_s: float = 1.0
+    device: str = "cpu"
+    model_path: str | None = "m.zip"
+    failure: dict | None = None
+    curve: list = field(default_factory=list)
+
+    def to_dict(self):
+        return {"seed": self.seed, "ok": self.ok, "model_path": self.model_path}
+
+
+def _weight(src: str) -> float:
+    nums = [float(x) for x in re.findall(r"\d+\.\d+", src)]
+    return sum(nums) % 1.0
+
+
+class FakeTrainer:
+    """'Trains' by hashing the code; a source containing FAIL fails with a typed error."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, cfg, pop, round_dir, ckpt):
+        self.calls += 1
+        out = {}
+        for ind in pop:
+            if "FAIL" in ind.source:
+                out[ind.id] = [FakeRun(s, ok=False, model_path=None,
+                                       failure={"kind": "exception", "message": "boom"})
+                               for s in cfg.train_seeds]
+            else:
+                out[ind.id] = [FakeRun(s) for s in cfg.train_seeds]
+        return out
+
+
+def fake_evaluate(cfg, ind, runs, folder):
+    w = _weight(ind.source)
+    return {"SR": w, "CR": 1 - w, "TR": 0.0, "NT": 20.0, "PL": 10.0, "ITR": 5.0, "SD": 0.4}, []
+
+
+def _initial(n=3):
+    pop = [Individual(id=f"s1-c{k}", generation=0, source=SEED_REWARD_SOURCE.replace("10.0", f"{10 + k}.5"),
+                      func_name="compute_reward", operation="initial") for k in range(n)]
+    pop.append(Individual(id="s1-bad", generation=0, source="# FAIL\n" + SEED_REWARD_SOURCE,
+                          func_name="compute_reward", operation="initial"))
+    return pop
+
+
+CFG = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=2, train_seeds=(0, 1))
+
+
+def _search(tmp_path, trainer=None, killer_round=None):
+    prop = make_proposer({"seed": 0, "llm": {"proposer": "offline"}}, tmp_path)
+    trainer = trainer or FakeTrainer()
+
+    def train(cfg, pop, rd, ck):
+        if killer_round is not None and rd.name == f"g{killer_round:02d}":
+            raise KeyboardInterrupt("killed")
+        return trainer(cfg, pop, rd, ck)
+
+    return RefineSearch(CFG, prop, _initial(), tmp_path, train=train, evaluate=fake_evaluate)
+
+
+def test_rounds_refine_and_rank(tmp_path):
+    s = _search(tmp_path)
+    final, ranking = s.run()
+    hist = s.history_table()
+    assert len(s.rounds) == 3 and len(hist) == 3 * 4
+    assert set(ranking.order) == {i.id for i in s.rounds[-1]}
+    bad = [i for i in s.rounds[0] if i.id.endswith("c03")][0]
+    assert bad.failed and bad.failure["kind"] == "exception" and bad.metrics["SR"] == 0.0
+    # the refinement changed code of at least one lineage, and ids follow rounds
+    assert any(a.source != b.source for a, b in zip(s.rounds[0], s.rounds[1]))
+    assert all(i.id.startswith("s2-r02") for i in s.rounds[-1])
+    assert len(s.costs) == 3 * 4 * 2
+    assert final[-1].failed or final[0].metrics["SR"] >= final[-1].metrics["SR"]
+
+
+def test_killed_stage_resumes_to_the_same_ranking(tmp_path):
+    ref_final, ref_rank = _search(tmp_path / "ref").run()
+    with pytest.raises(KeyboardInterrupt):
+        _search(tmp_path / "k", killer_round=2).run()
+    assert (tmp_path / "k" / "rounds" / "g01" / "round.json").exists()
+    trainer = FakeTrainer()
+    s = _search(tmp_path / "k", trainer=trainer)
+    final, rank = s.run()
+    assert trainer.calls == 1, "only the unfinished round trains again"
+    assert rank.order == ref_rank.order
+    assert [i.source for i in final] == [i.source for i in ref_final]
+
+
+def test_focus_note_targets_the_weak_dimension():
+    pop = [{"SR": 0.8, "CR": 0.05, "TR": 0.05, "ITR": 3.0}, {"SR": 0.5, "CR": 0.4, "TR": 0.1, "ITR": 9.0}]
+    assert "collision" in focus_note(pop[1], pop)
+    assert "timeout" in focus_note({"SR": 0.5, "CR": 0.0, "TR": 0.5, "ITR": 1.0}, pop)
+    assert "crashed" in focus_note({"failed": 1.0}, pop)
+
+
+def test_training_tasks_carry_the_candidate(tmp_path):
+    tasks = training_tasks(CFG, _initial(1), tmp_path)
+    assert [t.task_id for t in tasks] == ["s1-c0-seed0", "s1-c0-seed1", "s1-bad-seed0", "s1-bad-seed1"]
+    assert tasks[0].reward["kind"] == "candidate" and tasks[0].reward["source"] == SEED_REWARD_SOURCE.replace("10.0", "10.5")
+
+
+def test_real_training_and_evaluation(tmp_path):
+    """One tiny real Stage II round: worker-process training with a sandboxed candidate, then
+    evaluation on the stage2 manifest."""
+    cfg = RefineConfig(stage="stage2", rounds=1, train_steps=200, eval_episodes=2, horizon_steps=20,
+                       train_seeds=(0,), workers=1, timeout_s=300)
+    prop = make_proposer({"seed": 0, "llm": {"proposer": "offline"}}, tmp_path)
+    init = [Individual(id="seed", generation=0, source=SEED_REWARD_SOURCE, func_name="compute_reward",
+                       operation="initial")]
+    final, ranking = RefineSearch(cfg, prop, init, tmp_path).run()
+    m = final[0].metrics
+    assert set(m) >= {"SR", "CR", "TR", "NT", "PL", "ITR", "SD"}
+    assert 0.0 <= m["SR"] <= 1.0 and abs(m["SR"] + m["CR"] + m["TR"] - 1.0) < 1e-9
+    ev = json.loads((tmp_path / "rounds" / "g00" / "s2-r00-c00" / "eval.json").read_text())
+    assert ev["metrics"] == m
