@@ -70,24 +70,28 @@ def test_up_to_date_after_repro(smoke_repo):
 
 
 def test_param_change_reruns_only_dependents(smoke_repo):
+    """Changing a param only one stage reads marks only that stage (and nothing upstream) as
+    changed, and `dvc params diff` names it."""
     repo, env = smoke_repo
     stages = _stages(repo)
+    groups = {n: {p.split(".")[0] for p in st.get("params", []) if isinstance(p, str)}
+              for n, st in stages.items()}
+    only = [(n, g) for n, gs in groups.items() for g in gs
+            if sum(g in o for o in groups.values()) == 1 and g not in ("preset", "seed")]
+    assert only, "some params group must be read by exactly one stage"
+    stage, group = only[0]
     params = yaml.safe_load((repo / "params.yaml").read_text())
-    # pick a scalar param that some stage depends on and the 'system' stage does not
-    deps = {n: [p for p in st.get("params", []) if isinstance(p, str)] for n, st in stages.items()}
-    candidates = [(n, p) for n, ps in deps.items() for p in ps if n != "system" and "." in p]
-    if not candidates:
-        pytest.skip("only the system stage exists so far")
-    stage, key = candidates[0]
-    g, k = key.split(".", 1)
-    p2 = dict(params)
-    v = p2[g][k]
-    p2[g] = dict(p2[g], **{k: (v + 1) if isinstance(v, (int, float)) and not isinstance(v, bool) else v})
+    key = next(k for k, v in params[group].items() if isinstance(v, int) and not isinstance(v, bool))
+    p2 = yaml.safe_load((repo / "params.yaml").read_text())
+    p2[group][key] += 1
+    original = (repo / "params.yaml").read_text()
     (repo / "params.yaml").write_text(yaml.safe_dump(p2, sort_keys=False))
     try:
         st = _run(["dvc", "status"], repo, env).stdout
-        assert stage in st and "system" not in st.split("changed")[0].split(":")[0], st
+        changed = {line.rstrip(":") for line in st.splitlines() if line and not line[0].isspace()}
+        assert stage in changed, st
+        assert "system" not in changed and "collect" not in changed, st
         diff = _run(["dvc", "params", "diff"], repo, env).stdout
-        assert key in diff, diff
+        assert f"{group}.{key}" in diff, diff
     finally:
-        (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+        (repo / "params.yaml").write_text(original)
