@@ -114,12 +114,43 @@ def measure(row: Row, seed: int = 0) -> tuple[float, float, int]:
     return steps / wall, wall, steps
 
 
+def learn_and_evaluate(row: Row, steps: int, episodes: int, outdir: str) -> dict[str, float]:
+    """Train ``row`` for ``steps`` env-steps with the CrowdNav++ reward, then evaluate it (and the
+    same network untrained) on the first ``episodes`` seeds of the ``val`` manifest."""
+    from evonav.rl.evaluate import SB3RobotPolicy, evaluate_model, load_policy
+    from evonav.rl.policies import get_policy_config, wrap_env_for_policy
+    from evonav.rl.train import build_model, finite_action_space, get_algo_config, train_candidate
+    from evonav.sim.config import SimConfig
+    from evonav.sim.env import CrowdNavVecEnv
+    from evonav.sim.manifest import make_manifest
+
+    pcfg = get_policy_config(row.policy)
+    acfg = get_algo_config(row.algo)
+    seeds = make_manifest("val", episodes)
+    res = train_candidate("crowdnav", acfg, pcfg, SimConfig(), steps, 0, outdir, log_formats=("csv",))
+    _, trained = evaluate_model(load_policy(res.model_path, pcfg), seeds, SimConfig())
+    env = wrap_env_for_policy(finite_action_space(CrowdNavVecEnv(acfg.num_envs, SimConfig(), seed=0)), pcfg)
+    untrained = SB3RobotPolicy(build_model(acfg, pcfg, env, seed=0), pcfg, name="untrained")
+    _, before = evaluate_model(untrained, seeds, SimConfig())
+    out = {"train_wall_s": res.wall_s, "env_steps": res.env_steps}
+    for tag, summ in (("untrained", before), ("trained", trained)):
+        for m in ("SR", "CR", "TR", "NT", "ITR"):
+            out[f"{tag}_{m}"] = float(summ[m].iloc[0])
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1,
                     help="torch.set_num_threads (default 1; 2 threads collapse on a busy 2-core box)")
     ap.add_argument("--rows", default="all", help="comma list of row keys, or 'all'")
     ap.add_argument("--quick", action="store_true", help="a quarter of the steps per row")
+    ap.add_argument("--learn-steps", type=int, default=0,
+                    help="also train each row this many env-steps and evaluate it (0: skip)")
+    ap.add_argument("--learn-rows", default="proxy,laptop,laptop_none",
+                    help="rows for --learn-steps")
+    ap.add_argument("--episodes", type=int, default=50, help="evaluation episodes for --learn-steps")
+    ap.add_argument("--skip-speed", action="store_true", help="only the --learn-steps part")
     args = ap.parse_args(argv)
     import torch
 
@@ -131,15 +162,25 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         print(f"unknown rows {bad}; choose from {keys}", file=sys.stderr)
         return 2
-    if "mlp" not in want:
+    if args.learn_steps > 0:
+        learn = [k.strip() for k in args.learn_rows.split(",")]
+        bad = [k for k in learn if k not in keys or k == "mlp"]
+        if bad:
+            print(f"unknown --learn-rows {bad}", file=sys.stderr)
+            return 2
+    if args.skip_speed:
+        want = []
+    elif "mlp" not in want:
         want = ["mlp"] + want  # the reference is always measured in the same run
     print(f"torch threads {args.threads}, cpus {os.cpu_count()}, load {os.getloadavg()[0]:.2f}")
-    env16 = env_only(16, 16384)
-    print(f"env only (16 envs, random actions): {env16:,.0f} env-steps/s")
-    print()
+    if want:
+        env16 = env_only(16, 16384)
+        print(f"env only (16 envs, random actions): {env16:,.0f} env-steps/s")
+        print()
     hdr = f"{'row':<12} {'env-steps/s':>12} {'x ref':>7} {'target':>8} {'wall s':>7} {'steps':>7}  what"
-    print(hdr)
-    print("-" * len(hdr))
+    if want:
+        print(hdr)
+        print("-" * len(hdr))
     ref = None
     for r in all_rows:
         if r.key not in want:
@@ -151,6 +192,23 @@ def main(argv: list[str] | None = None) -> int:
         rel = sps / ref if ref else float("nan")
         print(f"{r.key:<12} {sps:>12,.0f} {rel:>7.2f} {tgt:>8} {wall:>7.1f} {steps:>7}  {r.label}",
               flush=True)
+    if args.learn_steps > 0:
+        import tempfile
+
+        print(f"\ntrain {args.learn_steps} env-steps (CrowdNav++ reward, seed 0), evaluate on "
+              f"{args.episodes} val seeds (20 humans); untrained = same network before training")
+        h = (f"{'row':<12} {'train s':>8} {'SR0':>6} {'SR':>6} {'CR':>6} {'TR':>6} {'NT s':>6} "
+             f"{'ITR %':>6}")
+        print(h)
+        print("-" * len(h))
+        by_key = {r.key: r for r in all_rows}
+        with tempfile.TemporaryDirectory(prefix="evonav-bench-") as tmp:
+            for k in learn:
+                o = learn_and_evaluate(by_key[k], args.learn_steps, args.episodes,
+                                       os.path.join(tmp, k))
+                print(f"{k:<12} {o['train_wall_s']:>8.1f} {o['untrained_SR']:>6.2f} "
+                      f"{o['trained_SR']:>6.2f} {o['trained_CR']:>6.2f} {o['trained_TR']:>6.2f} "
+                      f"{o['trained_NT']:>6.1f} {o['trained_ITR']:>6.1f}", flush=True)
     print(f"\nload at end {os.getloadavg()[0]:.2f} (the machine is shared: compare rows of one run)")
     return 0
 

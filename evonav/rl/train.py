@@ -425,11 +425,12 @@ def finite_action_space(venv: Any, bound: float = ACTION_BOUND) -> Any:
 
 
 def resolve_sim_config(sim_cfg: Any) -> Any:
-    """``None`` -> default ``SimConfig``; dict -> ``SimConfig(**d)``; else passed through."""
+    """``None`` -> default ``SimConfig``; a mapping (e.g. params.yaml ``sim:``; ``setting`` picks
+    the preset) -> ``SimConfig.from_dict``; a ``SimConfig`` is passed through."""
     if sim_cfg is None or isinstance(sim_cfg, Mapping):
         from evonav.sim.config import SimConfig
 
-        return SimConfig(**dict(sim_cfg or {}))
+        return SimConfig.from_dict(dict(sim_cfg or {}))
     return sim_cfg
 
 
