@@ -27,6 +27,26 @@ SPECS: dict[str, dict] = {
             "{k: result[k] for k in ('cpu_model', 'mem_total_gib', 'affinity_cpus', 'torch')}",
         ],
     },
+    "baselines_classical": {
+        "title": "Classical baselines: Social Force and ORCA",
+        "text": "Evaluates the classical robot policies (SF, ORCA) in both settings (with and without "
+                "human randomisation) on the `test` seed manifest with CrowdNav++'s test protocol, and "
+                "writes the per-episode table (`episodes.csv`), the summary (`summary.csv`, "
+                "`summary.md`), `metrics.json` and a few animations (`gifs/`). These are the SF and ORCA "
+                "rows of the paper's main table; metric definitions are in `evonav/sim/metrics.py`.",
+        "show": [
+            "import pandas as pd\n"
+            "from evonav.sim.metrics import format_summary\n\n"
+            "summary = pd.read_csv(result['files']['summary'])\n"
+            "format_summary(summary)",
+            "episodes = pd.read_csv(result['files']['episodes'])\n"
+            "episodes.groupby(['setting', 'policy'])['outcome'].value_counts().unstack(fill_value=0)",
+            "from IPython.display import Image, display\n\n"
+            "for path in result['gifs'][:1]:\n"
+            "    print(path)\n"
+            "    display(Image(filename=path))",
+        ],
+    },
     "collect": {
         "title": "Stage I dataset: pre-collected trajectories",
         "text": "Plays M scenarios with N_traj robot behaviours each (ORCA, SF, blind, noisy, slow, "
