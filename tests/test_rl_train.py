@@ -138,3 +138,18 @@ def test_real_env_candidate_rewards(tmp_path) -> None:
                            FAST_A2C, "proxy_a2c", sim, 200, 0, tmp_path / "good")
     assert good.ok, good.failure
     assert good.curve
+
+
+def test_build_model_bounds_unbounded_action_space() -> None:
+    """An unbounded action space (CrowdNav++'s) still gives a working SB3 model."""
+    import numpy as np
+    from gymnasium import spaces
+
+    from evonav.rl.policies import get_policy_config, wrap_env_for_policy
+    from evonav.rl.train import build_model
+
+    pol = get_policy_config("crowdnav_laptop")
+    raw = FakeCrowdVecEnv(num_envs=2)
+    raw.action_space = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    model = build_model(get_algo_config("ppo_laptop"), pol, wrap_env_for_policy(raw, pol), seed=0)
+    assert np.isfinite(model.action_space.high).all()

@@ -212,10 +212,13 @@ def get_algo_config(cfg: str | AlgoConfig | Mapping[str, Any]) -> AlgoConfig:
 
 def build_model(algo: AlgoConfig, policy: PolicyConfig, env: Any, *, seed: int,
                 device: str = "cpu") -> Any:
-    """Construct the SB3 / sb3-contrib model for ``env`` (already wrapped for the policy)."""
+    """Construct the SB3 / sb3-contrib model for ``env`` (already wrapped for the policy, see
+    ``wrap_env_for_policy``). An unbounded action space is given finite bounds
+    (:func:`finite_action_space`)."""
     if algo.algo != policy.algo:
         raise ValueError(f"algo config is {algo.algo!r} but policy {policy.name!r} is for "
                          f"{policy.algo!r}")
+    env = finite_action_space(env)
     pol, kw = policy_spec(policy)
     common = dict(learning_rate=algo.learning_rate, n_steps=algo.n_steps, gamma=algo.gamma,
                   gae_lambda=algo.gae_lambda, ent_coef=algo.ent_coef, vf_coef=algo.vf_coef,
