@@ -561,8 +561,9 @@ def train_candidate(
                 except Exception:  # pragma: no cover - closing must not hide the real outcome
                     pass
     if model is not None:
-        if cb._eps or not cb.rows:
-            cb.flush()
+        last = cb.rows[-1]["env_steps"] if cb.rows else -float("inf")
+        if not cb.rows or (cb._eps and cb.num_timesteps - last >= cb.interval / 2):
+            cb.flush()  # a final row only when it covers at least half an interval
         result.curve = cb.rows
         if result.ok and save_model:
             path = outdir / "model.zip"
