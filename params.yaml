@@ -36,7 +36,7 @@ stage1:                   # evolution via analytical rules
   workers: 2              # sandbox worker processes
   budget_s: 120           # wall-clock budget per candidate evaluation (s)
   rules:
-    key: [succeeded, progress, not_collided]
+    key: [succeeded, not_collided, progress]   # tiers: reached goal > still going (by progress) > collided
     progress_bin: 0.0
     constant_reward_score: 0.0
 

@@ -27,8 +27,9 @@ def _scenario(rng: np.random.Generator, n: int = 8):
 
 
 def _key_rewards(frames: ScenarioFrames) -> list[np.ndarray]:
-    """Per-step rewards whose cumulative sum is a strictly monotone function of the rules key."""
-    key = 1e4 * frames.succeeded + frames.progress - 1e-3 * frames.collided
+    """Per-step rewards whose cumulative sum is a strictly monotone function of the default
+    rules key (succeeded, not_collided, progress): three tiers, progress within a tier."""
+    key = 1e4 * frames.succeeded - 1e3 * frames.collided + frames.progress
     n, F = key.shape
     out = []
     for i in range(n):
@@ -84,11 +85,11 @@ def test_key_order_and_binning_change_the_ranking():
     # trajectory 0: more progress but collided; trajectory 1: a bit less progress, safe
     fr = ScenarioFrames(succeeded=np.zeros((2, 1), bool), collided=np.array([[True], [False]]),
                         progress=np.array([[3.2], [3.0]]), time=np.ones((2, 1)))
-    assert rules_scores(fr)[:, 0].tolist() == [2.0, 1.0]
-    binned = RulesConfig(progress_bin=1.0)
+    assert rules_scores(fr)[:, 0].tolist() == [1.0, 2.0], "default: collided tier below"
+    progress_first = RulesConfig(key=("succeeded", "progress", "not_collided"))
+    assert rules_scores(fr, progress_first)[:, 0].tolist() == [2.0, 1.0]
+    binned = RulesConfig(key=("succeeded", "progress", "not_collided"), progress_bin=1.0)
     assert rules_scores(fr, binned)[:, 0].tolist() == [1.0, 2.0]
-    safety_first = RulesConfig(key=("succeeded", "not_collided", "progress"))
-    assert rules_scores(fr, safety_first)[:, 0].tolist() == [1.0, 2.0]
 
 
 def test_constant_frames_treatment():

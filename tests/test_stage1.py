@@ -17,7 +17,7 @@ from evonav.search.evaluate1 import DatasetEvaluator
 from evonav.search.population import Individual
 from evonav.search.stage1 import Stage1Config, Stage1Search
 
-#: cumulative reward = 1e4 * succeeded + progress - 1e-3 * collided: the rules key itself
+#: cumulative reward = 1e4 * succeeded - 1e3 * collided + progress: the default rules key itself
 KEY_REWARD = """
 import numpy as np
 def compute_reward(inst, traj):
@@ -27,9 +27,16 @@ def compute_reward(inst, traj):
     gap = np.linalg.norm(inst["human_positions"] - traj[-1], axis=1) - inst["robot_radius"] - inst["human_radii"]
     collided = bool(np.any(gap < 0))
     success = (not collided) and d_now < inst["goal_threshold"]
-    return 1e4 * float(success) + (d_prev - d_now) - 1e-3 * float(collided)
+    return 1e4 * float(success) + (d_prev - d_now) - 1e3 * float(collided)
 """
 NEG_KEY_REWARD = KEY_REWARD.replace("return 1e4", "return -1.0 * (1e4").rstrip() + ")\n"
+#: progress shaping only, blind to collisions: the default rules must rank it below the seed
+PROGRESS_ONLY = """
+import numpy as np
+def compute_reward(inst, traj):
+    goal = inst["robot_goal"]
+    return float(np.linalg.norm(traj[-2] - goal) - np.linalg.norm(traj[-1] - goal))
+"""
 RANDOM_REWARD = """
 import math
 def compute_reward(inst, traj):
@@ -82,13 +89,15 @@ def test_dataset_round_trip_gives_the_interface_objects(dataset):
 def test_score1_sanity_through_the_sandbox(dataset, pool):
     ds, _ = dataset
     inds = [_ind(n, s) for n, s in [("key", KEY_REWARD), ("neg", NEG_KEY_REWARD), ("rand", RANDOM_REWARD),
-                                      ("seed", SEED_REWARD_SOURCE), ("crowdnav", CROWDNAV_REWARD_SOURCE)]]
+                                      ("seed", SEED_REWARD_SOURCE), ("crowdnav", CROWDNAV_REWARD_SOURCE),
+                                      ("progress", PROGRESS_ONLY)]]
     DatasetEvaluator(ds, pool)(inds)
     s = {i.id: i.score for i in inds}
     assert all(i.failure is None for i in inds), [i.failure for i in inds]
     assert s["key"] > 0.97 and s["neg"] < -0.97
     assert abs(s["rand"]) < 0.2
     assert s["seed"] > s["rand"] + 0.3 and s["crowdnav"] > s["rand"] + 0.2
+    assert s["progress"] < s["seed"] - 0.1, "a collision-blind reward must not match the rules"
     assert all(i.calls == ds.num_frames() for i in inds)
 
 

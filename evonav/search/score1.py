@@ -25,7 +25,7 @@ from scipy.stats import rankdata
 
 #: Components a rules key can be built from; each is "larger is better".
 KEY_COMPONENTS = ("succeeded", "progress", "not_collided", "neg_time")
-DEFAULT_KEY = ("succeeded", "progress", "not_collided")
+DEFAULT_KEY = ("succeeded", "not_collided", "progress")
 
 
 @dataclass(frozen=True)
