@@ -59,6 +59,9 @@ class ExtractorWidths:
     front of ``nn.MultiheadAttention``; MHA's own input projection already is a learned linear
     map per q/k/v, so two linear maps in a row span the same functions. The default (False) drops
     the redundant pair: at the paper width it is ~40 % of the extractor's multiply-adds.
+
+    ``goal_relative=True`` appends ``(gx - px, gy - py, |g - p|)`` to the robot embedding's input
+    (CrowdNav++ gives the network only world-frame positions and lets it learn the difference).
     """
 
     robot_dim: int = 256
@@ -70,6 +73,7 @@ class ExtractorWidths:
     core_in: int = 64
     hh_attention: bool = True
     qkv_proj: bool = False
+    goal_relative: bool = False
 
     def __post_init__(self) -> None:
         for name in ("robot_dim", "hh_hidden", "attn_dim", "n_heads", "spatial_dim", "rh_dim",
@@ -86,10 +90,11 @@ PAPER_WIDTHS = ExtractorWidths()
 #: Narrow widths for the 2-core laptop preset (32 everywhere: twice the training throughput of
 #: 64, benchmarks/training_throughput.py).
 LAPTOP_WIDTHS = ExtractorWidths(robot_dim=32, hh_hidden=32, attn_dim=32, n_heads=2,
-                                spatial_dim=32, rh_dim=16, core_in=32)
+                                spatial_dim=32, rh_dim=16, core_in=32, goal_relative=True)
 #: Stage II proxy: no human-human attention, tiny widths.
 PROXY_WIDTHS = ExtractorWidths(robot_dim=32, hh_hidden=32, attn_dim=32, n_heads=1,
-                               spatial_dim=32, rh_dim=16, core_in=32, hh_attention=False)
+                               spatial_dim=32, rh_dim=16, core_in=32, hh_attention=False,
+                               goal_relative=True)
 
 
 @dataclass(frozen=True)
@@ -218,7 +223,7 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
         self.h_max = h_max
         self.use_history = HISTORY_KEY in observation_space.spaces
         robot_in = (int(np.prod(observation_space[HISTORY_KEY].shape)) if self.use_history
-                    else ROBOT_FEATURES)
+                    else ROBOT_FEATURES) + (3 if widths.goal_relative else 0)
         w = widths
         self.robot_linear = nn.Sequential(nn.Linear(robot_in, w.robot_dim), nn.ReLU())
         self.human_embed = nn.Sequential(
@@ -244,6 +249,10 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
             robot_in = obs[HISTORY_KEY].flatten(1)
         else:
             robot_in = th.cat([obs["temporal_edges"].flatten(1), obs["robot_node"].flatten(1)], 1)
+        if self.widths.goal_relative:
+            node = obs["robot_node"].flatten(1)
+            rel = node[:, 3:5] - node[:, 0:2]
+            robot_in = th.cat([robot_in, rel, th.linalg.vector_norm(rel, dim=1, keepdim=True)], 1)
         robot = self.robot_linear(robot_in)                        # (B, robot_dim)
         edges = obs["spatial_edges"]                               # (B, H, D)
         mask = obs["visible_masks"].reshape(edges.shape[0], -1) > 0.5  # (B, H) True = detected
