@@ -31,6 +31,7 @@ class FakeCrowdVecEnv(VecEnv):
 
     def __init__(self, num_envs: int = 4, h_max: int = 20, human_num: int = 5, seed: int = 0,
                  horizon: int = 40, reward_fn: Callable[[dict], float] | None = None):
+        self.render_mode = None
         super().__init__(num_envs, fake_obs_space(h_max), spaces.Box(-1.0, 1.0, (2,), np.float32))
         self.h_max, self.human_num, self.horizon = h_max, human_num, horizon
         self.reward_fn = reward_fn
