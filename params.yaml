@@ -43,10 +43,11 @@ stage1:                   # evolution via analytical rules
 stage2:                   # lightweight proxy rollouts (A2C proxy)
   input: out/stage1/population.json
   population: 8           # the top candidates of Stage I that enter (null = all N)
-  rounds: 4               # G2
-  train_steps: 8000       # K2 env-steps per training
+  rounds: 3             # G2
+  train_steps: 40000    # K2 env-steps per training
   algo: a2c_proxy
   policy: proxy_a2c
+  human_num: 5            # crowd size for training and evaluation (null = eval.human_num)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short
@@ -55,14 +56,15 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
 
 stage3:                   # full refinement (CrowdNav++-class attention policy, PPO)
   input: out/stage2/population.json
-  population: 4
+  population: 2
   rounds: 2               # G3
-  train_steps: 150000     # K3
+  train_steps: 400000   # K3
   algo: ppo_laptop
   policy: crowdnav_laptop
+  human_num: 5            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
   train_seeds: [0]
   eval_episodes: 100      # E3 (stage3 seed manifest), full-length episodes
-  human_nums: [20, 5, 10, 15]
+  human_nums: [5, 10, 15, 20]
   workers: 2
   timeout_s: 1800
 

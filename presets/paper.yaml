@@ -44,9 +44,10 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   input: out/stage1/population.json
   population: 8           # the top candidates of Stage I that enter (null = all N)
   rounds: 16              # G2
-  train_steps: 8000       # K2 env-steps per training
+  train_steps: 320000     # K2 = 8,000 gradient steps x (8 envs x 5 steps) env-steps per A2C update
   algo: a2c_proxy
   policy: proxy_a2c
+  human_num: null            # crowd size for training and evaluation (null = eval.human_num)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short
@@ -60,6 +61,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   train_steps: 10000000   # K3
   algo: ppo_paper
   policy: crowdnav_paper
+  human_num: null            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
   train_seeds: [0, 1, 2]
   eval_episodes: 500      # E3 (stage3 seed manifest), full-length episodes
   human_nums: [20, 5, 10, 15]

@@ -47,6 +47,7 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   train_steps: 400        # K2 env-steps per training
   algo: a2c_proxy
   policy: proxy_a2c
+  human_num: 5            # crowd size for training and evaluation (null = eval.human_num)
   train_seeds: [0]
   eval_episodes: 3        # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short
@@ -60,9 +61,10 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   train_steps: 1024       # K3
   algo: ppo_laptop
   policy: crowdnav_laptop
+  human_num: 5            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
   train_seeds: [0]
   eval_episodes: 3        # E3 (stage3 seed manifest), full-length episodes
-  human_nums: [20, 5]     # H; eval.human_num first drives refinement
+  human_nums: [5, 20]     # H evaluated # H; eval.human_num first drives refinement
   workers: 2
   timeout_s: 900
 

@@ -48,8 +48,8 @@ class RefineConfig:
     :mod:`evonav.rl.train` / :mod:`evonav.rl.policies` (or dicts of fields);
     train_seeds: one training per seed and candidate (metrics = mean across seeds);
     eval_episodes: E scenarios of the ``stage`` manifest; horizon_steps: cut evaluation episodes
-    at T_short steps (None = full episodes); human_nums: evaluate at these H (the first one feeds
-    the proposer); sim: SimConfig overrides; workers: parallel trainings; timeout_s: per
+    at T_short steps (None = full episodes); human_nums: evaluate at these H; the first one is
+    also the training crowd size and feeds the proposer; sim: SimConfig overrides; workers: parallel trainings; timeout_s: per
     training; limits: reward-sandbox limits (dict); seed: root seed of the proposer calls.
     """
 
@@ -245,10 +245,11 @@ def training_tasks(cfg: RefineConfig, pop: Sequence[Individual], round_dir: Path
     """The TrainTasks of one round: one per (candidate, training seed)."""
     from evonav.rl.workers import TrainTask
 
+    sim = {**cfg.sim, "human_num": int(cfg.human_nums[0])}
     return [TrainTask(task_id=f"{ind.id}-seed{s}",
                       reward={"kind": "candidate", "name": ind.id, "source": ind.source,
                               "limits": cfg.limits or None},
-                      algo=cfg.algo, policy=cfg.policy, sim=cfg.sim or None,
+                      algo=cfg.algo, policy=cfg.policy, sim=sim,
                       steps=int(cfg.train_steps), seed=int(s),
                       outdir=str(round_dir / ind.id / f"seed{s}"))
             for ind in pop for s in cfg.train_seeds]

@@ -2,7 +2,8 @@
 :class:`evonav.search.refine.RefineSearch`; this module maps params ``stage2`` onto it.
 
 Defaults follow the paper: a lightweight proxy A2C trained from scratch for K2 steps, E2
-evaluation episodes of horizon T_short, G2 rounds."""
+evaluation episodes of horizon T_short, G2 rounds. ``stage2.human_num`` (default
+``eval.human_num``) is the crowd size of both training and evaluation."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from evonav.search.refine import RefineConfig
 
 def config_from_params(params: Mapping[str, Any]) -> RefineConfig:
     s = params["stage2"]
-    h = int(params.get("eval", {}).get("human_num", 20))
+    h = int(s.get("human_num") or params.get("eval", {}).get("human_num", 20))
     return RefineConfig(stage="stage2", rounds=int(s["rounds"]), train_steps=int(s["train_steps"]),
                         algo=s.get("algo", "a2c_proxy"), policy=s.get("policy", "proxy_a2c"),
                         train_seeds=tuple(int(x) for x in s.get("train_seeds", [0])),

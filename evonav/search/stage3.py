@@ -2,8 +2,9 @@
 :class:`evonav.search.refine.RefineSearch`; this module maps params ``stage3`` onto it.
 
 Full policies (the CrowdNav++-class attention policy with PPO) are trained for K3 steps per
-candidate and training seed, evaluated on E3 full-length episodes at every human count H; the
-metric tuple at ``eval.human_num`` drives the refinement and the final ranking R3."""
+candidate and training seed with ``stage3.human_num`` humans (default ``eval.human_num``),
+evaluated on E3 full-length episodes at every human count in ``stage3.human_nums``; the metric
+tuple at the training crowd size drives the refinement and the final ranking R3."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from evonav.search.refine import RefineConfig
 
 def config_from_params(params: Mapping[str, Any]) -> RefineConfig:
     s = params["stage3"]
-    h = int(params.get("eval", {}).get("human_num", 20))
+    h = int(s.get("human_num") or params.get("eval", {}).get("human_num", 20))
     hs = [int(x) for x in s.get("human_nums", [h])]
     hs = [h] + [x for x in hs if x != h]
     return RefineConfig(stage="stage3", rounds=int(s["rounds"]), train_steps=int(s["train_steps"]),
