@@ -3,7 +3,7 @@
 Both rewards are *candidates like any other*: plain source texts that go through
 :func:`~evonav.rewards.loader.load_candidate` and the sandbox. They are written by us from the
 paper's description (seed) and the CrowdNav++ facts (``reference/crowdnav.md`` section 2.1);
-where they depart from the printed seed listing, ``docs/fidelity/rewards.md`` says why.
+where they depart from the printed seed listing, ``docs/fidelity.md`` (section 3) says why.
 """
 
 from __future__ import annotations

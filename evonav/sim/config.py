@@ -1,7 +1,7 @@
 """Simulator configuration: one frozen dataclass holding every number of the crowd simulator.
 
 Defaults are CrowdNav++'s values (``../shared/reference/crowdnav.md`` section 1). Departures and
-switches are listed in ``docs/fidelity/sim.md``. Settings presets: :meth:`SimConfig.preset`
+switches are listed in ``docs/fidelity.md`` (section 1). Settings presets: :meth:`SimConfig.preset`
 (``"random"``: randomised humans, the default; ``"no_random"``: fixed 0.3 m / 1 m/s humans and no
 mid-episode goal changes).
 """

@@ -8,7 +8,7 @@ linear program (``linearProgram1/2``) and, when that is infeasible, the "least v
 ``max_neighbors`` closest agents with centre distance strictly below ``neighbor_dist``, sorted by
 squared distance (ties by index).
 
-CrowdNav++ semantics (see ``docs/fidelity/sim.md``): every human runs its own ORCA step, seeing the
+CrowdNav++ semantics (see ``docs/fidelity.md`` (section 1)): every human runs its own ORCA step, seeing the
 other humans with their current velocities; the robot is invisible to humans. Radii passed here are
 the ORCA radii (``r + 0.01 + safety_space``), already padded by the caller. ``seen_radius[b, i, j]``
 is the radius human ``i`` believes human ``j`` has (CrowdNav++ keeps a stale radius after a

@@ -3,7 +3,7 @@ adapter for Python ``compute_reward(inst, traj)`` functions.
 
 Timing convention (:mod:`evonav.rewards.interface`): the reward of the t-th action is evaluated on
 the state *after* that action (CrowdNav++ evaluates it on the state before moving, so its rewards
-lag ours by one step; see ``docs/fidelity/sim.md``). The world has already decided termination
+lag ours by one step; see ``docs/fidelity.md`` (section 1)). The world has already decided termination
 (:attr:`World.outcome`); a reward function only prices the step.
 """
 
