@@ -51,7 +51,9 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short
-  workers: 2
+  workers: 2             # parallel trainings (process backend)
+  backend: process        # process | ray (pip install 'evonav[ray]')
+  ray_address: null       # null = start a local Ray instance
   timeout_s: 900
 
 stage3:                   # full refinement (CrowdNav++-class attention policy, PPO)
@@ -65,7 +67,9 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   train_seeds: [0]
   eval_episodes: 100      # E3 (stage3 seed manifest), full-length episodes
   human_nums: [5, 10, 15, 20]
-  workers: 2
+  workers: 2             # parallel trainings (process backend)
+  backend: process        # process | ray (pip install 'evonav[ray]')
+  ray_address: null       # null = start a local Ray instance
   timeout_s: 1800
 
 llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers

@@ -138,3 +138,17 @@ def test_real_training_and_evaluation(tmp_path):
     assert 0.0 <= m["SR"] <= 1.0 and abs(m["SR"] + m["CR"] + m["TR"] - 1.0) < 1e-9
     ev = json.loads((tmp_path / "rounds" / "g00" / "s2-r00-c00" / "eval.json").read_text())
     assert ev["metrics"] == m
+
+
+@pytest.mark.ray
+def test_stage2_round_on_local_ray(tmp_path):
+    """A small Stage II round whose trainings run as Ray tasks on a local instance."""
+    pytest.importorskip("ray")
+    cfg = RefineConfig(stage="stage2", rounds=1, train_steps=200, eval_episodes=2, horizon_steps=20,
+                       train_seeds=(0,), workers=2, timeout_s=300, backend="ray")
+    prop = make_proposer({"seed": 0, "llm": {"proposer": "offline"}}, tmp_path)
+    init = [Individual(id=f"c{k}", generation=0, source=SEED_REWARD_SOURCE, func_name="compute_reward",
+                       operation="initial") for k in range(2)]
+    final, ranking = RefineSearch(cfg, prop, init, tmp_path).run()
+    assert len(final) == 2 and all(i.metrics and not i.failed for i in final)
+    assert len(list((tmp_path / "checkpoints").glob("*.json"))) == 2

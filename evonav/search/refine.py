@@ -50,7 +50,10 @@ class RefineConfig:
     eval_episodes: E scenarios of the ``stage`` manifest; horizon_steps: cut evaluation episodes
     at T_short steps (None = full episodes); human_nums: evaluate at these H; the first one is
     also the training crowd size and feeds the proposer; sim: SimConfig overrides; workers: parallel trainings; timeout_s: per
-    training; limits: reward-sandbox limits (dict); seed: root seed of the proposer calls.
+    training; limits: reward-sandbox limits (dict); seed: root seed of the proposer calls;
+    backend: "process" (local worker processes) or "ray" (``pip install 'evonav[ray]'``;
+    ray_address None starts a local instance; each training asks for ray_num_cpus CPUs and,
+    when CUDA is present, one GPU).
     """
 
     stage: str = "stage2"
@@ -68,15 +71,24 @@ class RefineConfig:
     limits: dict[str, Any] = field(default_factory=dict)
     seed: int = 0
     torch_threads: int = 1
+    backend: str = "process"
+    ray_address: str | None = None
+    ray_num_cpus: float = 1.0
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or self.train_steps < 1 or self.eval_episodes < 1:
             raise ValueError("rounds, train_steps and eval_episodes must be >= 1")
         if not self.train_seeds or not self.human_nums:
             raise ValueError("train_seeds and human_nums must not be empty")
+        if self.backend not in ("process", "ray"):
+            raise ValueError(f"backend must be 'process' or 'ray', got {self.backend!r}")
 
     def fingerprint(self) -> dict[str, Any]:
-        return json.loads(json.dumps(asdict(self), default=repr))
+        """The settings that decide results (where trainings run does not)."""
+        d = asdict(self)
+        for k in ("workers", "backend", "ray_address", "ray_num_cpus"):
+            d.pop(k)
+        return json.loads(json.dumps(d, default=repr))
 
 
 def focus_note(m: dict[str, float], population: Sequence[dict[str, float]]) -> str:
@@ -261,9 +273,10 @@ def default_train(cfg: RefineConfig, pop: Sequence[Individual], round_dir: Path,
     from evonav.rl.workers import run_trainings
 
     tasks = training_tasks(cfg, pop, round_dir)
-    res = run_trainings(tasks, max_workers=cfg.workers, checkpoint_dir=checkpoint_dir,
-                        limits=cfg.limits or None, timeout_s=cfg.timeout_s,
-                        torch_threads=cfg.torch_threads)
+    res = run_trainings(tasks, backend=cfg.backend, max_workers=cfg.workers,
+                        checkpoint_dir=checkpoint_dir, limits=cfg.limits or None,
+                        timeout_s=cfg.timeout_s, torch_threads=cfg.torch_threads,
+                        ray_address=cfg.ray_address, ray_num_cpus=cfg.ray_num_cpus)
     out: dict[str, list] = {i.id: [] for i in pop}
     for t in tasks:
         out[t.task_id.rsplit("-seed", 1)[0]].append(res[t.task_id])

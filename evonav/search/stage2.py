@@ -22,4 +22,5 @@ def config_from_params(params: Mapping[str, Any]) -> RefineConfig:
                         horizon_steps=s.get("horizon_steps", 100), human_nums=(h,),
                         sim=dict(params.get("sim") or {}), workers=int(s.get("workers", 2)),
                         timeout_s=s.get("timeout_s"), limits=dict(s.get("sandbox") or {}),
+                        backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
                         seed=int(params.get("seed", 0)))

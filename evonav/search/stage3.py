@@ -24,4 +24,5 @@ def config_from_params(params: Mapping[str, Any]) -> RefineConfig:
                         eval_episodes=int(s["eval_episodes"]), horizon_steps=None,
                         human_nums=tuple(hs), sim=dict(params.get("sim") or {}),
                         workers=int(s.get("workers", 2)), timeout_s=s.get("timeout_s"),
-                        limits=dict(s.get("sandbox") or {}), seed=int(params.get("seed", 0)))
+                        limits=dict(s.get("sandbox") or {}),
+                        backend=s.get("backend", "process"), ray_address=s.get("ray_address"), seed=int(params.get("seed", 0)))
