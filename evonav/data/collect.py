@@ -39,14 +39,9 @@ def collect_dataset(setting: str, scenarios: int, trajectories: int, *,
         per_behaviour[name] = run_episodes(make_behaviour(name), seeds, cfg, batch_size=batch_size)
         if log:
             log(f"{setting}: behaviour {name} done ({time.time() - t0:.1f}s)")
-    counters = {name: 0 for name in per_behaviour}
-    scen = []
-    for j, s in enumerate(seeds):
-        eps = []
-        for name in plan:
-            eps.append(per_behaviour[name][j])
-        scen.append(Scenario(seed=int(s), episodes=eps, behaviours=list(plan)))
-    del counters
+    scen = [Scenario(seed=int(s), episodes=[per_behaviour[name][j] for name in plan],
+                     behaviours=list(plan))
+            for j, s in enumerate(seeds)]
     meta = {"setting": setting, "scenarios": scenarios, "trajectories": trajectories,
             "mix": list(plan), "collect_seconds": round(time.time() - t0, 2),
             "sim": cfg.to_dict()}
