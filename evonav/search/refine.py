@@ -161,7 +161,7 @@ class RefineSearch:
                 continue
             ind.metrics, per_h = self.evaluate(cfg, ind, ok, self._round_dir(g) / ind.id)
             ind.extra["per_h"] = per_h
-            ind.extra["train"] = [r.to_dict() | {"curve": r.curve} for r in ok]
+            ind.extra["train"] = [r.to_dict() for r in ok]
 
     def _refine(self, g: int, pop: list[Individual]) -> list[Individual]:
         """Round g+1's population: each candidate edited by the proposer from its metrics."""
