@@ -207,6 +207,28 @@ def pref_velocity(px, py, gx, gy):
     return vx, vy
 
 
+@njit(cache=True, inline="always")
+def _insert_neighbor(d, j, n, range_sq, max_nb, cand_d, cand_j):
+    """Insert candidate ``j`` at squared distance ``d`` into the ascending neighbour list
+    (``cand_d``/``cand_j``, ``n`` entries, at most ``max_nb``), as RVO2's kd-tree query does:
+    strictly smaller moves up, so equal distances keep index order; once the list is full the
+    query range shrinks to its farthest entry. Returns the new (n, range_sq)."""
+    k = n
+    while k > 0 and d < cand_d[k - 1]:
+        if k < max_nb:
+            cand_d[k] = cand_d[k - 1]
+            cand_j[k] = cand_j[k - 1]
+        k -= 1
+    if k < max_nb:
+        cand_d[k] = d
+        cand_j[k] = j
+        if n < max_nb:
+            n += 1
+        if n == max_nb:
+            range_sq = cand_d[n - 1]
+    return n, range_sq
+
+
 @njit(cache=True)
 def _select_neighbors(pos_b, i, h, range_sq, max_nb, cand_d, cand_j):
     """Indices of human ``i``'s neighbours in RVO2 order: the ``max_nb`` closest with squared
@@ -221,20 +243,7 @@ def _select_neighbors(pos_b, i, h, range_sq, max_nb, cand_d, cand_j):
         ddy = pos_b[j, 1] - sy
         d = ddx * ddx + ddy * ddy
         if d < range_sq:
-            # insertion sort: strictly smaller moves up, so equal distances keep index order
-            k = n
-            while k > 0 and d < cand_d[k - 1]:
-                if k < max_nb:
-                    cand_d[k] = cand_d[k - 1]
-                    cand_j[k] = cand_j[k - 1]
-                k -= 1
-            if k < max_nb:
-                cand_d[k] = d
-                cand_j[k] = j
-                if n < max_nb:
-                    n += 1
-                if n == max_nb:
-                    range_sq = cand_d[n - 1]
+            n, range_sq = _insert_neighbor(d, j, n, range_sq, max_nb, cand_d, cand_j)
     return n
 
 
@@ -349,19 +358,7 @@ def orca_single(sx, sy, svx, svy, s_radius, max_speed, pref_x, pref_y,
             ddy = opos[j, 1] - sy
             d = ddx * ddx + ddy * ddy
             if d < range_sq:
-                k = n
-                while k > 0 and d < cand_d[k - 1]:
-                    if k < mn:
-                        cand_d[k] = cand_d[k - 1]
-                        cand_j[k] = cand_j[k - 1]
-                    k -= 1
-                if k < mn:
-                    cand_d[k] = d
-                    cand_j[k] = j
-                    if n < mn:
-                        n += 1
-                    if n == mn:
-                        range_sq = cand_d[n - 1]
+                n, range_sq = _insert_neighbor(d, j, n, range_sq, mn, cand_d, cand_j)
     ox = np.empty(mn)
     oy = np.empty(mn)
     ovx = np.empty(mn)
