@@ -11,10 +11,26 @@ from typing import Any, Callable, Iterable, Mapping
 from evonav.search.population import Individual
 
 
+#: Params that change where or how a run is executed but not its results: a folder made with
+#: other values of these is still resumed (e.g. switching ``llm.mode`` to ``replay``).
+RESULT_NEUTRAL: dict[str, tuple[str, ...]] = {
+    "llm": ("mode", "replay_dir", "timeout_s", "max_retries", "concurrency", "api_key_env"),
+    "stage1": ("workers",),
+    "stage2": ("workers", "backend", "ray_address"),
+    "stage3": ("workers", "backend", "ray_address"),
+}
+
+
 def fingerprint(params: Mapping[str, Any], groups: Iterable[str], files: Iterable[Path] = ()) -> str:
-    """Hash of the named params groups plus the bytes of input files."""
-    h = hashlib.sha256(json.dumps({g: params.get(g) for g in groups}, sort_keys=True,
-                                  default=repr).encode())
+    """Hash of the named params groups (less their :data:`RESULT_NEUTRAL` keys) plus the bytes
+    of input files."""
+    picked = {}
+    for g in groups:
+        v = params.get(g)
+        if isinstance(v, Mapping):
+            v = {k: x for k, x in v.items() if k not in RESULT_NEUTRAL.get(g, ())}
+        picked[g] = v
+    h = hashlib.sha256(json.dumps(picked, sort_keys=True, default=repr).encode())
     for f in files:
         h.update(Path(f).read_bytes())
     return h.hexdigest()[:16]
