@@ -43,7 +43,7 @@ stage1:                   # evolution via analytical rules
 stage2:                   # lightweight proxy rollouts (A2C proxy)
   input: out/stage1/population.json
   population: 8           # the top candidates of Stage I that enter (null = all N)
-  rounds: 3             # G2
+  rounds: 4               # G2
   train_steps: 40000    # K2 env-steps per training
   algo: a2c_proxy
   policy: proxy_a2c
@@ -60,7 +60,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   input: out/stage2/population.json
   population: 2
   rounds: 2               # G3
-  train_steps: 400000   # K3
+  train_steps: 800000     # K3
   algo: ppo_laptop
   policy: crowdnav_laptop
   human_num: 5            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
