@@ -26,7 +26,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -89,6 +89,29 @@ class RefineConfig:
         for k in ("workers", "backend", "ray_address", "ray_num_cpus"):
             d.pop(k)
         return json.loads(json.dumps(d, default=repr))
+
+
+def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, policy: str,
+                      horizon_steps: int | None, extra_human_nums: Sequence[int] = ()
+                      ) -> RefineConfig:
+    """Map a params group (``stage2`` / ``stage3``) onto a :class:`RefineConfig`.
+
+    The training crowd size is ``<stage>.human_num`` (default ``eval.human_num``); it comes
+    first in ``human_nums``, followed by ``extra_human_nums`` (other evaluated counts).
+    ``algo`` / ``policy`` / ``horizon_steps`` are the defaults when the group omits them.
+    """
+    s = params[stage]
+    h = int(s.get("human_num") or params.get("eval", {}).get("human_num", 20))
+    hs = [h] + [int(x) for x in extra_human_nums if int(x) != h]
+    return RefineConfig(stage=stage, rounds=int(s["rounds"]), train_steps=int(s["train_steps"]),
+                        algo=s.get("algo", algo), policy=s.get("policy", policy),
+                        train_seeds=tuple(int(x) for x in s.get("train_seeds", [0])),
+                        eval_episodes=int(s["eval_episodes"]), horizon_steps=horizon_steps,
+                        human_nums=tuple(hs), sim=dict(params.get("sim") or {}),
+                        workers=int(s.get("workers", 2)), timeout_s=s.get("timeout_s"),
+                        limits=dict(s.get("sandbox") or {}),
+                        backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
+                        seed=int(params.get("seed", 0)))
 
 
 def focus_note(m: dict[str, float], population: Sequence[dict[str, float]]) -> str:

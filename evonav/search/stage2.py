@@ -9,18 +9,10 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from evonav.search.refine import RefineConfig
+from evonav.search.refine import RefineConfig, config_from_group
 
 
 def config_from_params(params: Mapping[str, Any]) -> RefineConfig:
     s = params["stage2"]
-    h = int(s.get("human_num") or params.get("eval", {}).get("human_num", 20))
-    return RefineConfig(stage="stage2", rounds=int(s["rounds"]), train_steps=int(s["train_steps"]),
-                        algo=s.get("algo", "a2c_proxy"), policy=s.get("policy", "proxy_a2c"),
-                        train_seeds=tuple(int(x) for x in s.get("train_seeds", [0])),
-                        eval_episodes=int(s["eval_episodes"]),
-                        horizon_steps=s.get("horizon_steps", 100), human_nums=(h,),
-                        sim=dict(params.get("sim") or {}), workers=int(s.get("workers", 2)),
-                        timeout_s=s.get("timeout_s"), limits=dict(s.get("sandbox") or {}),
-                        backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
-                        seed=int(params.get("seed", 0)))
+    return config_from_group(params, "stage2", algo="a2c_proxy", policy="proxy_a2c",
+                             horizon_steps=s.get("horizon_steps", 100))

@@ -10,19 +10,10 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from evonav.search.refine import RefineConfig
+from evonav.search.refine import RefineConfig, config_from_group
 
 
 def config_from_params(params: Mapping[str, Any]) -> RefineConfig:
-    s = params["stage3"]
-    h = int(s.get("human_num") or params.get("eval", {}).get("human_num", 20))
-    hs = [int(x) for x in s.get("human_nums", [h])]
-    hs = [h] + [x for x in hs if x != h]
-    return RefineConfig(stage="stage3", rounds=int(s["rounds"]), train_steps=int(s["train_steps"]),
-                        algo=s.get("algo", "ppo_laptop"), policy=s.get("policy", "crowdnav_laptop"),
-                        train_seeds=tuple(int(x) for x in s.get("train_seeds", [0])),
-                        eval_episodes=int(s["eval_episodes"]), horizon_steps=None,
-                        human_nums=tuple(hs), sim=dict(params.get("sim") or {}),
-                        workers=int(s.get("workers", 2)), timeout_s=s.get("timeout_s"),
-                        limits=dict(s.get("sandbox") or {}),
-                        backend=s.get("backend", "process"), ray_address=s.get("ray_address"), seed=int(params.get("seed", 0)))
+    return config_from_group(params, "stage3", algo="ppo_laptop", policy="crowdnav_laptop",
+                             horizon_steps=None,
+                             extra_human_nums=params["stage3"].get("human_nums", ()))
