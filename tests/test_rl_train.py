@@ -45,6 +45,7 @@ def test_train_builtin_reward(algo, policy, tmp_path) -> None:
     assert res.ok and res.failure is None
     assert res.env_steps >= 300
     assert res.wall_s > 0 and res.cpu_s > 0
+    assert res.gpu_s == 0.0 and res.device == "cpu"  # GPU-seconds count only CUDA trainings
     assert (tmp_path / "run" / "model.zip").is_file()
     assert (tmp_path / "run" / "sb3" / "progress.csv").is_file()
     assert res.curve and res.curve[-1]["env_steps"] >= 300

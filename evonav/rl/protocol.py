@@ -308,7 +308,8 @@ def run_protocol(cfg: ProtocolConfig, methods: Sequence[Method], settings: Seque
                 "algo": json.dumps(cfg.recipe()["algo"], sort_keys=True),
                 "train_steps": cfg.steps_for(r.method), "train_human_num": int(cfg.train_human_num),
                 "env_steps": tr.get("env_steps"), "train_wall_s": tr.get("wall_s"),
-                "train_cpu_s": tr.get("cpu_s"), "preset": cfg.preset, "run_key": r.key,
+                "train_cpu_s": tr.get("cpu_s"), "train_gpu_s": tr.get("gpu_s", 0.0),
+                "preset": cfg.preset, "run_key": r.key,
                 "run_folder": str(folder),
             })
     tidy = pd.DataFrame(rows)

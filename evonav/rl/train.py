@@ -296,6 +296,8 @@ class TrainResult:
         seed: training seed.
         env_steps: env-steps actually taken (all envs together).
         wall_s, cpu_s: wall-clock and process CPU seconds (all threads) of the training.
+        gpu_s: GPU-seconds held (the wall time of a training on a CUDA device, else 0); the
+            cost stage prices GPU-hours from it.
         device: torch device used.
         model_path: saved model (None on failure or when not saved).
         outdir: run folder.
@@ -312,6 +314,7 @@ class TrainResult:
     env_steps: int = 0
     wall_s: float = 0.0
     cpu_s: float = 0.0
+    gpu_s: float = 0.0
     device: str = "cpu"
     model_path: str | None = None
     outdir: str | None = None
@@ -614,6 +617,7 @@ def train_candidate(
     finally:
         result.wall_s = round(time.perf_counter() - t0, 3)
         result.cpu_s = round(time.process_time() - c0, 3)
+        result.gpu_s = result.wall_s if str(result.device).startswith("cuda") else 0.0
         for obj in (env, reward):
             close = getattr(obj, "close", None)
             if callable(close):

@@ -199,7 +199,8 @@ class RefineSearch:
             for res in runs:
                 self.costs.append({"stage": cfg.stage, "round": g, "candidate": ind.id,
                                    "seed": res.seed, "env_steps": res.env_steps,
-                                   "wall_s": res.wall_s, "cpu_s": res.cpu_s, "device": res.device,
+                                   "wall_s": res.wall_s, "cpu_s": res.cpu_s,
+                                   "gpu_s": getattr(res, "gpu_s", 0.0), "device": res.device,
                                    "ok": res.ok})
             ok = [r for r in runs if r.ok]
             if not ok:

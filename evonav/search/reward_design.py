@@ -242,8 +242,8 @@ def _series(s: Mapping[str, Any]) -> str:
 def cost_rows(stage: str, iteration: int, cid: str, runs: Sequence[Any]) -> list[dict[str, Any]]:
     """Rows of ``costs.csv`` in Stage II/III's format (one per training)."""
     return [{"stage": stage, "round": iteration, "candidate": cid, "seed": r.seed,
-             "env_steps": r.env_steps, "wall_s": r.wall_s, "cpu_s": r.cpu_s, "device": r.device,
-             "ok": r.ok} for r in runs]
+             "env_steps": r.env_steps, "wall_s": r.wall_s, "cpu_s": r.cpu_s,
+             "gpu_s": getattr(r, "gpu_s", 0.0), "device": r.device, "ok": r.ok} for r in runs]
 
 
 def write_best(outdir: Path, cid: str, source: str, score: float, **meta: Any) -> None:

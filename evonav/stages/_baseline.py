@@ -57,7 +57,7 @@ def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, sett
         hist = pd.DataFrame(search.history_rows())
         hist.to_csv(outdir / "history.csv", index=False)
         costs = pd.DataFrame(search.costs, columns=["stage", "round", "candidate", "seed",
-                                                    "env_steps", "wall_s", "cpu_s", "device",
+                                                    "env_steps", "wall_s", "cpu_s", "gpu_s", "device",
                                                     "ok"])
         costs.to_csv(outdir / "costs.csv", index=False)
         calls = pd.DataFrame([{**rec.tags, "model": rec.model, "samples": rec.samples,
