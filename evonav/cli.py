@@ -32,10 +32,19 @@ def _cmd_stage(args: argparse.Namespace) -> int:
     module = importlib.import_module(f"evonav.stages.{args.name}")
     params = load_params(args.params)
     outdir = args.outdir or f"out/{args.name}"
-    if args.setting:
-        module.run(params, outdir, setting=args.setting)
-    else:
-        module.run(params, outdir)
+    from evonav.stages._errors import StageError
+
+    try:
+        if args.setting:
+            module.run(params, outdir, setting=args.setting)
+        else:
+            module.run(params, outdir)
+    except StageError as e:  # a stated reason, not a bug: one message, no traceback
+        if args.traceback:
+            raise
+        print(f"evonav stage {args.name}: stopped: {e}\n(details: {outdir}/log.txt and "
+              f"{outdir}/run.json; finished results are kept)", file=sys.stderr)
+        return 1
     print(f"stage {args.name}: wrote {outdir}")
     return 0
 
@@ -76,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setting", default=None,
                    help="random | no_random, for the per-setting stages (default: the first of "
                         "params 'settings')")
+    p.add_argument("--traceback", action="store_true",
+                   help="show the Python traceback of a stage that stops with a stated reason")
     p.set_defaults(func=_cmd_stage)
 
     p = sub.add_parser("preset", help="switch params.yaml to a preset (smoke, laptop, paper)")

@@ -30,3 +30,36 @@ def test_stage_system_from_cli(tmp_path: Path, repo_root: Path):
 def test_unknown_stage_is_reported(capsys):
     assert main(["stage", "nope"]) == 2
     assert "unknown stage" in capsys.readouterr().err
+
+
+def test_stage_error_is_one_message_without_traceback(tmp_path, repo_root, monkeypatch, capsys):
+    """A stage that stops with a stated reason (StageError) exits 1 with that reason and where
+    the details are; --traceback re-raises it. Any other exception is not caught."""
+    import sys
+    import types
+
+    import pytest
+
+    from evonav.stages._errors import StageError
+
+    fake = types.ModuleType("evonav.stages.system")
+
+    def run(params, outdir):
+        raise StageError("only 1 valid candidate, stage2 needs 4")
+
+    fake.run = run
+    monkeypatch.setitem(sys.modules, "evonav.stages.system", fake)
+    args = ["stage", "system", "--params", str(repo_root / "params.yaml"), "--outdir", str(tmp_path)]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "stopped: only 1 valid candidate" in err and "Traceback" not in err
+    assert f"{tmp_path}/log.txt" in err
+    with pytest.raises(StageError):
+        main(args + ["--traceback"])
+
+    def boom(params, outdir):
+        raise ValueError("a bug")
+
+    fake.run = boom
+    with pytest.raises(ValueError):
+        main(args)

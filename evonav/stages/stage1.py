@@ -25,12 +25,13 @@ from evonav.search.population import Individual
 from evonav.search.score1 import RulesConfig, explain
 from evonav.search.stage1 import Stage1Config, Stage1Search
 from evonav.stages._common import fingerprint, prepare_persistent_folder, with_setting
+from evonav.stages._errors import StageError
 
 SEARCH_KEYS = ("population", "generations", "elites", "mutation", "crossover", "restart",
                "max_repairs")
 
 
-class Stage1HandoffError(RuntimeError):
+class Stage1HandoffError(StageError):
     """Stage I found fewer valid candidates than the next stage needs (the message says why)."""
 
 
