@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 
@@ -20,6 +19,7 @@ from evonav.rewards import (SEED_REWARD_SOURCE, Candidate, EpisodeBatch, Sandbox
                             synthetic_episode)
 from evonav.rewards.builtin import compile_trusted
 from evonav.rewards.confine import DENIED_SYSCALLS, host_support, seccomp_program
+from tests.hostile_targets import hostile_targets
 
 IS_ROOT = os.geteuid() == 0
 SUPPORT = host_support()
@@ -78,19 +78,9 @@ def _source(body: str) -> str:
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    d = tmp_path_factory.mktemp("oslayer")
-    os.chmod(d, 0o777)  # so that plain file permissions are not what stops the writes
-    secret = d / "secret"
-    secret.write_text("root only")
-    os.chmod(secret, 0o600)
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(4)
-    srv.setblocking(False)
-    yield {"dir": d, "outside": str(d / "outside"), "secret": str(secret),
-           "marker": str(d / "marker"), "port": srv.getsockname()[1], "srv": srv,
-           "host": os.getpid()}
-    srv.close()
+    t = hostile_targets(tmp_path_factory.mktemp("oslayer"))
+    yield t
+    t["srv"].close()
 
 
 @pytest.fixture(scope="module")

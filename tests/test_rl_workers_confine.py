@@ -5,11 +5,11 @@ no trace, and neither the host, the forkserver nor a valid training beside them 
 from __future__ import annotations
 
 import os
-import socket
 
 import pytest
 
 from evonav.rl.workers import TrainTask, run_trainings
+from tests.hostile_targets import hostile_targets
 from tests.rl_fakes import fake_env_factory
 
 ESCAPE = '''
@@ -33,17 +33,11 @@ def _task(tid: str, source: str, tmp_path) -> TrainTask:
 def test_hostile_module_bodies_fail_inside_training_workers(tmp_path):
     d = tmp_path / "shared"
     d.mkdir()
-    os.chmod(d, 0o777)
-    secret = d / "secret"
-    secret.write_text("root only")
-    os.chmod(secret, 0o600)
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(4)
-    srv.setblocking(False)
+    t = hostile_targets(d)
+    srv, secret = t["srv"], t["secret"]
     attacks = {
         "write": f"_bi.open({str(d / 'outside')!r}, 'w').write('x')",
-        "read_secret": f"_bi.open({str(secret)!r}).read()",
+        "read_secret": f"_bi.open({secret!r}).read()",
         "system": f"assert os.system('touch {d / 'marker'}') == 0",
         "spawn": f"os.posix_spawn('/bin/touch', ['touch', {str(d / 'marker')!r}], {{}})",
         "socket": f"_imp('socket').socket().connect(('127.0.0.1', {srv.getsockname()[1]}))",
