@@ -348,3 +348,88 @@ stages:
     metrics:
       - out/table_main_metrics.json:
           cache: false
+
+  # The paper's Table 2 (issue 15): the best reward after each stage (R1[0], R2[0], R3[0]) and
+  # CrowdNav++'s, retrained and evaluated by the final-evaluation protocol; CrowdNav++ and
+  # EvoNav (Full) share final_eval's run cache with baselines_learned / final_evonav.
+  ablation:
+    foreach: ${settings}
+    do:
+      cmd: mkdir -p out/ablation/${item} && papermill --engine evonav --log-level WARNING notebooks/ablation.ipynb
+        out/ablation/${item}/ablation.ipynb -p params_path params.yaml -p outdir out/ablation/${item}
+        -p setting ${item} && cp out/ablation/${item}/metrics.json out/ablation_${item}_metrics.json
+      deps:
+        - notebooks/ablation.ipynb
+        - evonav/stages/ablation.py
+        - evonav/stages/_common.py
+        - evonav/report/ablation.py
+        - evonav/report/paper_ablation.csv
+        - evonav/rl
+        - evonav/sim
+        - evonav/rewards
+        - out/stage1/${item}/population.json
+        - out/stage2/${item}/population.json
+        - out/stage3/${item}/best/reward.py
+      params:
+        - preset
+        - sim
+        - eval
+        - final_eval
+        - stage2.input
+        - stage3.input
+        - stage3.train_steps
+        - stage3.algo
+        - stage3.policy
+        - stage3.human_num
+        - stage3.human_nums
+        - stage3.timeout_s
+        - ablation
+      outs:
+        - out/ablation/${item}
+      metrics:
+        - out/ablation_${item}_metrics.json:
+            cache: false
+
+  # The proxy-consistency hypothesis (issue 15): Stage I finalists re-measured unrefined at Stage
+  # II and III fidelity (trainings cached in proxy_consistency.cache_dir), plus the lineages as
+  # the refinement carried them.
+  proxy_consistency:
+    foreach: ${settings}
+    do:
+      cmd: mkdir -p out/proxy_consistency/${item} && papermill --engine evonav --log-level WARNING notebooks/proxy_consistency.ipynb
+        out/proxy_consistency/${item}/proxy_consistency.ipynb -p params_path params.yaml -p outdir out/proxy_consistency/${item}
+        -p setting ${item} && cp out/proxy_consistency/${item}/metrics.json out/proxy_consistency_${item}_metrics.json
+      deps:
+        - notebooks/proxy_consistency.ipynb
+        - evonav/stages/proxy_consistency.py
+        - evonav/stages/_common.py
+        - evonav/report/proxy.py
+        - evonav/search
+        - evonav/rl
+        - evonav/sim
+        - evonav/rewards
+        - out/stage1/${item}/population.json
+        - out/stage2/${item}/history.csv
+        - out/stage2/${item}/population.json
+        - out/stage3/${item}/history.csv
+      params:
+        - preset
+        - seed
+        - sim
+        - eval
+        - stage2.input
+        - stage2.algo
+        - stage2.policy
+        - stage2.human_num
+        - stage2.horizon_steps
+        - stage2.timeout_s
+        - stage3.algo
+        - stage3.policy
+        - stage3.human_num
+        - stage3.timeout_s
+        - proxy_consistency
+      outs:
+        - out/proxy_consistency/${item}
+      metrics:
+        - out/proxy_consistency_${item}_metrics.json:
+            cache: false

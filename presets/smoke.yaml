@@ -126,3 +126,17 @@ llm:                      # proposer; see docs/llm.md for OpenAI-compatible serv
   max_attempts: 3
   offline_library: expert  # offline proposer: expert (CrowdNav++ terms/constants, labelled offline-expert) | neutral (generic terms, random weights: the no-LLM ablation)
   prices: {}
+
+ablation:                 # the paper's Table 2 (stage ablation): R1[0], R2[0], R3[0] and CrowdNav++ retrained + evaluated by final_eval (same recipe and run cache)
+  human_num: 20           # H of the table (= table_main.human_num, the paper's 20 humans); must be one of final_eval.human_nums
+  rows: [crowdnav, stage1, stage1_2, full]   # CrowdNav++, EvoNav (Stage I), (Stage I+II), (Full)
+  paper_values: evonav/report/paper_ablation.csv
+
+proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candidates re-measured UNREFINED at Stage II and Stage III fidelity (stage recipes)
+  finalists: 3            # top candidates of R1 (Stage I ranking)
+  stage2: {train_steps: 400, eval_episodes: 3, train_seeds: [0, 1]}   # smoke default = stage2's own K2 and E2 (algo/policy/human_num/horizon: stage2's)
+  stage3: {train_steps: 1024, eval_episodes: 3, train_seeds: [0, 1]}   # smoke default = stage3's own K3 and E3 (algo/policy/human_num: stage3's)
+  top_k: 3                # top-k preservation for k = 1..top_k
+  bootstrap: 500         # seeded paired resamples of candidates for the 95 % interval of each rho
+  workers: 2              # parallel trainings
+  cache_dir: runs/proxy_consistency   # trainings + evaluations (outside DVC outs: analysis params do not retrain)

@@ -192,6 +192,38 @@ SPECS: dict[str, dict] = {
             "from IPython.display import Image\nImage(filename=f'{outdir}/progress.png')",
         ],
     },
+    "ablation": {
+        "title": "Stage ablation (paper Table 2): CrowdNav++ and the best reward after each stage",
+        "per_setting": True,
+        "text": "R1[0] (Stage I), R2[0] (Stage I+II), R3[0] (Full) and CrowdNav++'s reward, each "
+                "retrained with fresh seeds and evaluated on the held-out `test` manifest by the "
+                "final-evaluation protocol (the CrowdNav++ and Full runs are shared with "
+                "`baselines_learned` / `final_evonav` through the run cache). SR CR TR mean ± std over "
+                "training seeds, the paper's Table 2 in brackets; `ablation.csv` names the run keys "
+                "behind every cell.",
+        "show": [
+            "result['table']",
+            "from IPython.display import Image\nImage(filename=result['files']['figure'])",
+            "import pandas as pd\npd.read_csv(result['files']['csv'])[['row', 'metric', 'ours', 'ours_std', 'n_seeds', 'paper', 'status', 'run_keys']]",
+            "result['rewards']",
+        ],
+    },
+    "proxy_consistency": {
+        "title": "Proxy consistency: do cheap fidelities rank reward code like expensive ones?",
+        "per_setting": True,
+        "text": "The Stage I finalists (top of R1) are trained and evaluated unrefined at Stage II "
+                "fidelity and at Stage III fidelity (each stage's recipe and selection manifest); "
+                "Spearman rho12 (Score1 vs Stage II q = SR - CR) and rho23 (Stage II vs Stage III q) "
+                "with bootstrap 95 % intervals, top-k preservation, and the score distributions per "
+                "stage. The same statistics for the lineages as the refinement carried them are "
+                "labelled 'as refined'. The paper expects rho12, rho23 > 0.5 (appendix).",
+        "show": [
+            "result['table']",
+            "from IPython.display import Image\nImage(filename=result['files']['figure'])",
+            "import pandas as pd\npd.read_csv(result['files']['csv'])",
+            "pd.read_csv(result['files']['measurements'])[['fidelity', 'candidate', 'score1', 'SR', 'CR', 'q', 'q_std', 'q_seeds', 'manifest', 'ok']]",
+        ],
+    },
 }
 
 

@@ -1,0 +1,107 @@
+"""Measure fixed reward code at a refinement stage's fidelity, without refining it (the proxy
+consistency analysis): the same training tasks and evaluation as one round of Stage II or III
+(:func:`evonav.search.refine_rl.training_tasks` / ``default_train`` / ``default_evaluate``: confined
+trainings through :func:`evonav.rl.workers.run_trainings`, deterministic evaluation on the stage's
+own seed manifest), with the budget (K env-steps, E episodes, training seeds) given here.
+
+A candidate's outcome is ``q = SR - CR`` (fractions, in [-1, 1]) at the stage's training crowd size,
+the quality the refinement's lineages compare (:func:`evonav.search.lineage.quality`); its
+per-seed values give the std over training seeds. A candidate whose trainings all fail gets the
+protocol's worst metric tuple (:func:`evonav.rl.evaluate.failed_metrics`, q = -1) and ``ok = False``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from evonav.search.lineage import quality
+from evonav.search.population import Individual
+from evonav.search.refine import RefineConfig
+from evonav.search.refine_rl import METRIC_KEYS, default_evaluate, default_train
+
+
+def fidelity_config(params: Mapping[str, Any], stage: str, *, train_steps: int,
+                    train_seeds: Sequence[int], eval_episodes: int,
+                    workers: int | None = None) -> RefineConfig:
+    """The ``stage`` ("stage2" | "stage3") recipe of params (algo, policy, training crowd size,
+    horizon, sim, sandbox limits, device, timeout) with this budget, one round, evaluated at the
+    training crowd size only."""
+    from evonav.search.stage2 import config_from_params as c2
+    from evonav.search.stage3 import config_from_params as c3
+
+    if stage not in ("stage2", "stage3"):
+        raise ValueError(f"fidelity stage must be 'stage2' or 'stage3', got {stage!r}")
+    base = (c2 if stage == "stage2" else c3)(params)
+    seeds = tuple(int(s) for s in train_seeds)
+    if len(seeds) < 1 or len(set(seeds)) != len(seeds):
+        raise ValueError(f"{stage} fidelity: train_seeds must be distinct and non-empty, got {list(seeds)}")
+    return dataclasses.replace(base, rounds=1, train_steps=int(train_steps), train_seeds=seeds,
+                               eval_episodes=int(eval_episodes), human_nums=(base.human_nums[0],),
+                               workers=int(workers or base.workers))
+
+
+def per_seed_q(episodes_csv: Path, human_num: int) -> dict[int, float]:
+    """``{training seed: SR - CR}`` from an evaluation's ``episodes.csv`` (empty if absent)."""
+    if not Path(episodes_csv).is_file():
+        return {}
+    ep = pd.read_csv(episodes_csv)
+    if "H" in ep.columns:
+        ep = ep[ep["H"] == human_num]
+    return {int(s): float(g["success"].astype(bool).mean() - g["collision"].astype(bool).mean())
+            for s, g in ep.groupby("train_seed")}
+
+
+def measure(cfg: RefineConfig, pop: Sequence[Individual], folder: str | Path, *,
+            train: Callable | None = None, evaluate: Callable | None = None,
+            log: Callable[[str], None] = lambda m: None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Train and evaluate every candidate of ``pop`` unchanged at ``cfg``'s fidelity.
+
+    Trainings go to ``folder/runs/<id>/seed<k>`` with checkpoints in ``folder/checkpoints`` (a
+    rerun with the same tasks trains nothing); evaluations are cached in ``folder/runs/<id>/``.
+    Returns ``(measurements, costs)``: one row per candidate (id, digest, Score1, metrics, q,
+    q_std over seeds, seeds, manifest, folder, ok, failure) and one row per training."""
+    from evonav.rl.evaluate import failed_metrics
+
+    train, evaluate = train or default_train, evaluate or default_evaluate
+    folder = Path(folder)
+    runs_dir = folder / "runs"
+    log(f"{cfg.stage} fidelity: {len(pop)} candidates x {len(cfg.train_seeds)} seeds, "
+        f"K={cfg.train_steps}, E={cfg.eval_episodes}")
+    results = train(cfg, list(pop), runs_dir, folder / "checkpoints")
+    h = int(cfg.human_nums[0])
+    rows, costs = [], []
+    for ind in pop:
+        res = results[ind.id]
+        for r in res:
+            costs.append({"fidelity": cfg.stage, "candidate": ind.id, "seed": r.seed,
+                          "env_steps": r.env_steps, "wall_s": r.wall_s, "cpu_s": r.cpu_s,
+                          "gpu_s": getattr(r, "gpu_s", 0.0), "ok": r.ok})
+        ok = [r for r in res if r.ok]
+        if ok:
+            metrics, _ = evaluate(cfg, ind, ok, runs_dir / ind.id)
+            qs = per_seed_q(runs_dir / ind.id / "episodes.csv", h)
+        else:
+            metrics, qs = failed_metrics(), {}
+        q = quality(metrics)
+        qv = np.array(list(qs.values()), float)
+        failure = None if ok else (res[0].failure or {}).get("message", "training failed") if res else "no run"
+        rows.append({"fidelity": cfg.stage, "candidate": ind.id, "digest": ind.digest,
+                     "score1": ind.score, **{m: metrics.get(m) for m in METRIC_KEYS},
+                     "q": q, "q_std": float(qv.std(ddof=1)) if qv.size > 1 else math.nan,
+                     "q_seeds": ";".join(f"{s}:{v:.4f}" for s, v in sorted(qs.items())),
+                     "seeds_ok": len(ok), "seeds": ",".join(str(s) for s in cfg.train_seeds),
+                     "train_steps": cfg.train_steps, "H": h,
+                     "manifest": f"{cfg.stage}[0:{cfg.eval_episodes}]"
+                                 + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else ""),
+                     "ok": bool(ok), "failure": failure, "folder": str(runs_dir / ind.id)})
+        log(f"  {cfg.stage} {ind.id}: q={q:.3f} ({len(ok)}/{len(res)} trainings ok)")
+    return pd.DataFrame(rows), pd.DataFrame(costs)
+
+
+__all__ = ["fidelity_config", "measure", "per_seed_q"]
