@@ -116,6 +116,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
     human_num = int(a.get("human_num", 20))
     rows = list(a.get("rows") or ab.ROWS)
     paper_path = Path(a.get("paper_values") or ab.PAPER_VALUES)
+    if not paper_path.is_file():  # run from another folder: the packaged copy
+        paper_path = ab.PAPER_VALUES
     cfg = config_from_params(params)  # typed config, built once here (the final_eval recipe)
     if human_num not in cfg.human_nums:
         raise ValueError(f"ablation.human_num {human_num} is not evaluated by the protocol "
