@@ -139,3 +139,69 @@ def test_main_table_made_from_held_out_runs(smoke_repo):
         assert (repo / "out/table_main" / f).is_file(), f
     meta = json.loads((repo / "out/stage3/random/best/meta.json").read_text())
     assert {"id", "digest", "score"} <= set(meta)
+
+
+def test_ablation_smoke_artifacts(smoke_repo):
+    """ablation@random: Table 2's four rows from the protocol's runs (schema, run keys, the
+    CrowdNav++ / Full runs are the final-evaluation stages' own), files for the report."""
+    import pandas as pd
+
+    from evonav.report.ablation import LONG_COLUMNS, ROWS
+
+    repo, _ = smoke_repo
+    out = repo / "out/ablation/random"
+    for f in ("ablation.csv", "ablation.md", "ablation.tex", "ablation.png", "ablation.pdf",
+              "metrics.json", "tidy.csv", "rewards/stage1_best.py", "rewards/stage1_2_best.py"):
+        assert (out / f).is_file(), f
+    long = pd.read_csv(out / "ablation.csv")
+    assert list(long.columns) == list(LONG_COLUMNS)
+    assert set(long["label"]) == set(ROWS.values()) and (long["status"] == "ok").all()
+    assert long["run_keys"].notna().all() and long["paper"].notna().all()
+    tidy = pd.read_csv(out / "tidy.csv")
+    fe = pd.concat([pd.read_csv(repo / "out/baselines_learned/tidy.csv"),
+                    pd.read_csv(repo / "out/final_evonav/random/tidy.csv")])
+    shared = set(tidy[tidy["row"].isin(["crowdnav", "full"])]["run_key"])
+    assert shared <= set(fe["run_key"]), "CrowdNav++ / Full rows must be the final stages' runs"
+    assert json.loads((repo / "out/ablation_random_metrics.json").read_text())["missing_rows"] == []
+
+
+def test_proxy_consistency_smoke_artifacts(smoke_repo):
+    """proxy_consistency@random: the finalists measured unrefined at both fidelities, the
+    statistics of both kinds, the figure and the headline numbers."""
+    import pandas as pd
+
+    from evonav.report.proxy import PAIR_COLUMNS, STAT_COLUMNS
+
+    repo, _ = smoke_repo
+    out = repo / "out/proxy_consistency/random"
+    for f in ("proxy_consistency.csv", "proxy_consistency_stats.csv", "measurements.csv",
+              "costs.csv", "proxy_consistency.md", "proxy_consistency.tex",
+              "proxy_consistency.png", "proxy_consistency.pdf", "metrics.json"):
+        assert (out / f).is_file(), f
+    params = yaml.safe_load((repo / "params.yaml").read_text())["proxy_consistency"]
+    meas = pd.read_csv(out / "measurements.csv")
+    assert set(meas["fidelity"]) == {"stage2", "stage3"}
+    assert (meas.groupby("fidelity")["candidate"].nunique() == params["finalists"]).all()
+    pairs = pd.read_csv(out / "proxy_consistency.csv", dtype={"pair": str})
+    assert list(pairs.columns) == list(PAIR_COLUMNS) and set(pairs["kind"]) == {"unrefined", "as_refined"}
+    stats = pd.read_csv(out / "proxy_consistency_stats.csv", dtype={"pair": str})
+    assert list(stats.columns) == list(STAT_COLUMNS)
+    assert {("unrefined", "12"), ("unrefined", "23")} <= set(zip(stats["kind"], stats["pair"]))
+    m = json.loads((repo / "out/proxy_consistency_random_metrics.json").read_text())
+    assert "unrefined.rho12" in m and "unrefined.rho23" in m and m["finalists"] == params["finalists"]
+
+
+@pytest.mark.parametrize("stage,group,key", [("ablation@random", "ablation", "human_num"),
+                                             ("proxy_consistency@random", "proxy_consistency", "bootstrap")])
+def test_analysis_param_reruns_only_that_analysis(smoke_repo, stage, group, key):
+    repo, env = smoke_repo
+    original = (repo / "params.yaml").read_text()
+    p2 = yaml.safe_load(original)
+    p2[group][key] += 1
+    (repo / "params.yaml").write_text(yaml.safe_dump(p2, sort_keys=False))
+    try:
+        st = _run(["dvc", "status"], repo, env).stdout
+        changed = {line.rstrip(":") for line in st.splitlines() if line and not line[0].isspace()}
+        assert changed == {stage}, st
+    finally:
+        (repo / "params.yaml").write_text(original)

@@ -90,9 +90,11 @@ def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     for (setting, label), g in long.groupby(["setting", "label"], sort=False):
         row: dict[str, Any] = {"setting": setting, "method": label}
         for _, r in g.iterrows():
-            ours = f"missing ({r['reason']})" if r["status"] == "missing" else _fmt(r["ours"], r["ours_std"])
+            ours = "missing" if r["status"] == "missing" else _fmt(r["ours"], r["ours_std"])
             row[r["metric"]] = f"{ours} ({_fmt(r['paper'], r['paper_std'])})"
         row["seeds"] = int(g["n_seeds"].iloc[0])
+        row["note"] = g["reason"].iloc[0] or (f"{int(g['n_failed'].iloc[0])} failed trainings"
+                                              if int(g["n_failed"].iloc[0]) else "")
         out.append(row)
     return pd.DataFrame(out)
 
