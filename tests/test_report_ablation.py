@@ -153,21 +153,18 @@ def fake_protocol(monkeypatch):
 
 
 def test_stage_end_to_end_reuses_the_final_eval_cache(tmp_path: Path, monkeypatch, fake_protocol) -> None:
-    from evonav.rl.protocol import config_from_params, methods_from_params, run_protocol
     from evonav.stages import ablation as stage
+    from evonav.stages import baselines_learned, final_evonav
 
     make_inputs(tmp_path)
     monkeypatch.chdir(tmp_path)
     p = load_preset("smoke")
     p["final_eval"]["cache_dir"] = str(tmp_path / "cache")
-    # baselines_learned / final_evonav trained CrowdNav++ and EvoNav (Full) first
-    from evonav.stages._common import with_setting
-
-    q = with_setting(p, "random")
-    run_protocol(config_from_params(q), methods_from_params(q, ["crowdnav", "evonav"]), ["random"],
-                 tmp_path / "fe")
+    # baselines_learned / final_evonav trained CrowdNav++ (+ DS-RNN) and EvoNav (Full) first
+    baselines_learned.run(p, tmp_path / "bl")
+    final_evonav.run(p, tmp_path / "fe", setting="random")
     before = list(fake_protocol)
-    assert len(before) == 2 * 2
+    assert len(before) == 3 * 2
     fake_protocol.clear()
     res = stage.run(p, "out/ablation/random", setting="random")
     # only R1[0] trains; R2[0] == R3[0] share one run; CrowdNav++ and Full are cache hits
@@ -184,6 +181,7 @@ def test_stage_end_to_end_reuses_the_final_eval_cache(tmp_path: Path, monkeypatc
     assert set(tidy["row"]) == set(ab.ROWS) and (tidy["H"].isin([5, 20])).all()
     a, b = (tidy[tidy["row"] == r].set_index(["train_seed", "H"])["run_key"] for r in ("stage1_2", "full"))
     pd.testing.assert_series_equal(a, b)  # shared runs
+    assert set(tidy[tidy["row"] == "stage1_2"]["shared_with"]) == {"evonav"}
     # every cell = mean over its runs' SR at H=20, in percent, naming those runs' keys
     for row in ab.ROWS:
         t = tidy[(tidy["row"] == row) & (tidy["H"] == 20)]
@@ -192,6 +190,8 @@ def test_stage_end_to_end_reuses_the_final_eval_cache(tmp_path: Path, monkeypatc
         assert cell["run_keys"] == ",".join(sorted(t["run_key"]))
         expect = [_sr(d, s, 20) for d, s in zip(t["reward_digest"], t["train_seed"])]
         assert cell["ours"] == pytest.approx(np.mean(expect) * 100)
+    fe = pd.concat([pd.read_csv(tmp_path / d / "tidy.csv") for d in ("bl", "fe")])
+    assert set(tidy[tidy["row"].isin(["crowdnav", "full"])]["run_key"]) <= set(fe["run_key"])
     crowd = tidy[tidy["row"] == "crowdnav"]
     assert set(crowd["reward"]) == {"builtin:crowdnav"}
     m = json.loads((out / "metrics.json").read_text())

@@ -84,24 +84,40 @@ def ablation_methods(params: dict[str, Any], outdir: Path, setting: str, rows: l
     return methods, missing, prov
 
 
-def _run_rows(cfg: Any, methods: dict[str, Method], setting: str, outdir: Path, log: Any
-              ) -> pd.DataFrame:
-    """Run the protocol once per distinct run (rows whose reward code, policy and budget agree,
-    e.g. R2[0] == R3[0] when Stage III kept the code, share their runs: one training, not two
-    writing one cache folder), then give every row its copy of the rows, tagged ``row``."""
-    reps: dict[tuple, Method] = {}
+#: Rows whose run is made by a stage that runs every setting in one call (``baselines_learned``:
+#: its ``sim`` params carry no ``setting``); the others follow the per-setting stages
+#: (``final_evonav``: ``sim.setting`` filled in). The simulated config is the same either way (the
+#: protocol sets the row's setting), but ``sim`` is part of the run key, so each row is planned
+#: like the stage it shares its runs with.
+ALL_SETTINGS_ROWS = ("crowdnav",)
+
+
+def _run_rows(cfgs: dict[str, Any], methods: dict[str, Method], setting: str, outdir: Path,
+              log: Any) -> pd.DataFrame:
+    """Run the protocol once per distinct run (rows whose config, reward code, policy and budget
+    agree, e.g. R1[0] == R3[0] or R2[0] == R3[0] when a stage kept the code, share their runs: one
+    training, not two writing one cache folder), then give every row its copy, tagged ``row``.
+    ``cfgs``: the ProtocolConfig of each row."""
+    reps: dict[tuple, tuple[Any, Method]] = {}
     group: dict[str, tuple] = {}
-    for row, m in methods.items():
-        g = (m.reward_for(setting)[1], m.policy, cfg.steps_for(m))
+    # final_eval's own entries first: a row sharing their runs names them in ``shared_with``
+    for row, m in sorted(methods.items(), key=lambda kv: kv[0] not in ("crowdnav", "full")):
+        cfg = cfgs[row]
+        g = (id(cfg), m.reward_for(setting)[1], m.policy, cfg.steps_for(m))
         group[row] = g
-        reps.setdefault(g, m)
-    if not reps:
+        reps.setdefault(g, (cfg, m))
+    by_cfg: dict[int, tuple[Any, list[Method]]] = {}
+    for cfg, m in reps.values():
+        by_cfg.setdefault(id(cfg), (cfg, []))[1].append(m)
+    frames = [run_protocol(cfg, ms, [setting], outdir, log=log) for cfg, ms in by_cfg.values()]
+    if not frames:
         return pd.DataFrame()
-    tidy = run_protocol(cfg, list(reps.values()), [setting], outdir, log=log)
+    tidy = pd.concat(frames, ignore_index=True)
     parts = []
     for row, m in methods.items():
-        part = tidy[tidy["method"] == reps[group[row]].key].copy()
-        part["shared_with"] = "" if reps[group[row]] is m else reps[group[row]].key
+        rep = reps[group[row]][1]
+        part = tidy[tidy["method"] == rep.key].copy()
+        part["shared_with"] = "" if rep is m else rep.key
         part["method"], part["label"], part["reward"] = m.key, ab.ROWS[row], m.reward
         part.insert(0, "row", row)
         parts.append(part)
@@ -110,6 +126,7 @@ def _run_rows(cfg: Any, methods: dict[str, Method], setting: str, outdir: Path, 
 
 def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None = None
         ) -> dict[str, Any]:
+    base_cfg = config_from_params(params)  # as baselines_learned builds it (sim without setting)
     params = with_setting(params, setting)
     setting = params["setting"]
     a = params.get("ablation") or {}
@@ -128,7 +145,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         r.seeds.update({"train": list(cfg.train_seeds), "manifest": {"purpose": "test", "n": cfg.episodes}})
         for row, why in missing.items():
             r.log("row %s missing: %s", row, why)
-        tidy = _run_rows(cfg, methods, setting, outdir, r.log)
+        cfgs = {row: base_cfg if row in ALL_SETTINGS_ROWS else cfg for row in methods}
+        tidy = _run_rows(cfgs, methods, setting, outdir, r.log)
         if len(tidy):
             tidy.to_csv(outdir / "tidy.csv", index=False)
             summarize_protocol(tidy).to_csv(outdir / "summary.csv", index=False)
@@ -152,4 +170,4 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
             "rewards": prov}
 
 
-__all__ = ["run", "ablation_methods", "best_of_population", "STAGE_KEYS"]
+__all__ = ["run", "ablation_methods", "best_of_population", "STAGE_KEYS", "ALL_SETTINGS_ROWS"]
