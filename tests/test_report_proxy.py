@@ -58,7 +58,20 @@ def test_top_k_preservation_by_hand() -> None:
     assert px.top_k_preservation(cheap, dear, ids, 2) == 1.0      # {a,b} vs {b,a}
     assert px.top_k_preservation(cheap, dear, ids, 3) == pytest.approx(2 / 3)  # {a,b,c} vs {b,a,d}
     assert math.isnan(px.top_k_preservation(cheap, dear, ids, 6))
-    # ties broken by id, deterministically
+    # ties at the k-th place: expectation over random tie-breaks (all tied = chance k/n)
+    assert px.top_k_preservation(cheap, [0, 0, 0, 0, 0], ids, 2) == pytest.approx(2 / 5)
+    # dear = a ties with b for first: P(a in top1) = 1/2
+    assert px.top_k_preservation(cheap, [3, 3, 1, 0, 0], ids, 1) == pytest.approx(0.5)
+    # top2 of dear is {a, b} for sure: full preservation
+    assert px.top_k_preservation(cheap, [3, 3, 1, 0, 0], ids, 2) == 1.0
+    # brute force over every tie-break order agrees
+    import itertools
+
+    y = [2, 1, 1, 1, 0]
+    orders = [p for p in itertools.permutations(range(5))
+              if all(y[p[i]] >= y[p[i + 1]] for i in range(4))]
+    want = np.mean([len({0, 1} & set(p[:2])) / 2 for p in orders])
+    assert px.top_k_preservation(cheap, y, ids, 2) == pytest.approx(want)
     assert px.top_order([1.0, 1.0, 0.0], ["z", "y", "x"]) == ["y", "z", "x"]
     assert px.top_order([float("nan"), 0.0], ["a", "b"]) == ["b", "a"]
 

@@ -16,8 +16,9 @@ Statistics per (kind, pair), all over candidates:
   count is reported; no interval with fewer than 3 candidates);
 * ``top<k>`` for k = 1..K: top-k preservation = |top-k by x  ∩  top-k by y| / k, the fraction
   of the k best candidates at the cheaper fidelity that are also among the k best at the more
-  expensive one (ties broken by candidate id, so the value is deterministic; NaN when k > n).
-  Random orderings give k / n in expectation (reported as ``chance``).
+  expensive one; ties at the k-th place are broken uniformly at random (the expectation is computed
+  exactly, :func:`top_k_membership`), so tied outcomes score chance, not an arbitrary order; NaN
+  when k > n. Random orderings give k / n (reported as ``chance``).
 """
 
 from __future__ import annotations
@@ -74,14 +75,22 @@ def top_order(values: Sequence[float], ids: Sequence[str]) -> list[str]:
     return [str(i) for _, i in sorted(key)]
 
 
+def top_k_membership(values: Sequence[float], k: int) -> np.ndarray:
+    """Probability that each candidate is in the top k when ties at the k-th place are broken
+    uniformly at random (1 above the k-th value, (k - above) / tied at it, 0 below; NaN = worst)."""
+    v = np.asarray([x if math.isfinite(x) else -math.inf for x in map(float, values)])
+    kth = np.sort(v)[::-1][k - 1]
+    above, tied = int((v > kth).sum()), int((v == kth).sum())
+    return np.where(v > kth, 1.0, np.where(v == kth, (k - above) / tied, 0.0))
+
+
 def top_k_preservation(x: Sequence[float], y: Sequence[float], ids: Sequence[str], k: int) -> float:
-    """|top-k by x ∩ top-k by y| / k (NaN when k exceeds the number of candidates)."""
+    """Expected |top-k by x ∩ top-k by y| / k, ties broken uniformly at random and independently
+    at the two fidelities (without ties: the plain overlap fraction; with every value tied: the
+    chance level k / n). NaN when k exceeds the number of candidates."""
     if k < 1 or k > len(ids):
         return math.nan
-    ids = [str(i) for i in ids]
-    a = set(top_order(list(map(float, x)), ids)[:k])
-    b = set(top_order(list(map(float, y)), ids)[:k])
-    return len(a & b) / k
+    return float((top_k_membership(x, k) * top_k_membership(y, k)).sum() / k)
 
 
 def consistency_stats(pairs: pd.DataFrame, top_k: int = 3, n_resamples: int = 2000,
@@ -344,6 +353,6 @@ def as_refined_pairs(r1_path: Path, stage2_dir: Path, stage3_dir: Path) -> tuple
 
 
 __all__ = ["PAIR_COLUMNS", "STAT_COLUMNS", "PAPER_EXPECTATION", "spearman", "bootstrap_spearman",
-           "top_order", "top_k_preservation", "consistency_stats", "stats_wide", "to_markdown",
+           "top_order", "top_k_membership", "top_k_preservation", "consistency_stats", "stats_wide", "to_markdown",
            "to_latex", "stage_values", "plot_distributions", "headline", "unrefined_pairs",
            "lineage_best", "as_refined_pairs"]
