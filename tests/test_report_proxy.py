@@ -331,3 +331,13 @@ def test_measure_uses_the_refinement_training_tasks(tmp_path: Path, monkeypatch)
     assert seen["kw"]["checkpoint_dir"] == tmp_path / "f" / "checkpoints"
     assert (~meas["ok"]).all() and (meas["q"] == -1.0).all() and (meas["failure"] == "boom").all()
     assert len(costs) == 4 and not costs["ok"].any()
+
+
+def test_tied_score1_is_reported_not_ranked() -> None:
+    """All finalists with one Score1 (Stage I saturated): rho undefined with the reason, top-k at
+    chance."""
+    s = px.consistency_stats(_pairs([0.99] * 6, [0.1, 0.3, -0.2, 0.0, 0.2, 0.4]), n_resamples=100)
+    r = s[s["statistic"] == "spearman"].iloc[0]
+    assert math.isnan(r["value"]) and "tied at the cheaper fidelity" in r["note"]
+    for k in (1, 2, 3):
+        assert s[s["statistic"] == f"top{k}"]["value"].iloc[0] == pytest.approx(k / 6)

@@ -103,8 +103,10 @@ def consistency_stats(pairs: pd.DataFrame, top_k: int = 3, n_resamples: int = 20
         n = len(g)
         rho = spearman(x, y)
         lo, hi, valid = bootstrap_spearman(x, y, n_resamples, seed)
+        tied = [w for w, v in (("cheaper", x), ("expensive", y)) if v.size and np.ptp(v) == 0]
         note = ("n < 3: no interval" if n < 3 else
-                "constant outcome: rho undefined" if not math.isfinite(rho) else "")
+                f"all candidates tied at the {' and '.join(tied)} fidelity: rho undefined" if tied
+                else "")
         out.append({"kind": kind, "pair": pair, "statistic": "spearman", "value": rho,
                     "lo": lo, "hi": hi, "n": n, "chance": 0.0, "boot_valid": valid,
                     "paper_expectation": PAPER_EXPECTATION, "note": note})

@@ -114,7 +114,10 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         files["tex"].write_text(px.to_latex(stats, top_k))
         px.plot_distributions(pairs, files["figure"], title=f"proxy consistency — {setting}")
         metrics = px.headline(stats)
-        metrics.update({"finalists": len(finalists), "trainings": int(len(costs)),
+        metrics.update({"finalists": len(finalists),
+                        "finalists_distinct_score1": len({round(float(i.score), 12) for i in finalists
+                                                          if i.score is not None}),
+                        "trainings": int(len(costs)),
                         "failed_trainings": int((~costs["ok"].astype(bool)).sum()) if len(costs) else 0,
                         "env_steps": int(costs["env_steps"].sum()) if len(costs) else 0,
                         "train_wall_s": float(costs["wall_s"].sum()) if len(costs) else 0.0,
