@@ -134,6 +134,7 @@ ablation:                 # the paper's Table 2 (stage ablation): R1[0], R2[0], 
 
 proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candidates re-measured UNREFINED at Stage II and Stage III fidelity (stage recipes)
   finalists: 8            # top candidates of R1 (Stage I ranking) (paper: N)
+  select: top             # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top)
   stage2: {train_steps: 320000, eval_episodes: 50, train_seeds: [0, 1]}   # paper default = stage2's own K2 and E2 (algo/policy/human_num/horizon: stage2's)
   stage3: {train_steps: 10000000, eval_episodes: 500, train_seeds: [0, 1]}   # paper default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
   top_k: 3                # top-k preservation for k = 1..top_k

@@ -341,3 +341,14 @@ def test_tied_score1_is_reported_not_ranked() -> None:
     assert math.isnan(r["value"]) and "tied at the cheaper fidelity" in r["note"]
     for k in (1, 2, 3):
         assert s[s["statistic"] == f"top{k}"]["value"].iloc[0] == pytest.approx(k / 6)
+
+
+def test_select_finalists_top_and_spread() -> None:
+    from evonav.stages.proxy_consistency import select_finalists
+
+    r1 = list(range(10))
+    assert select_finalists(r1, 3) == [0, 1, 2]
+    assert select_finalists(r1, 4, "spread") == [0, 3, 6, 9]
+    assert select_finalists(r1[:2], 4, "spread") == [0, 1]
+    with pytest.raises(ValueError, match="top' or 'spread"):
+        select_finalists(r1, 3, "best")

@@ -45,6 +45,21 @@ MANIFEST_NOTE = ("evaluated on each stage's own selection manifest (stage2 / sta
                  "evonav.sim.manifest), not on the held-out test manifest")
 
 
+def select_finalists(r1: list, n: int, how: str = "top") -> list:
+    """The candidates of R1 (best first) to measure: ``top`` = the first n (the Stage I
+    finalists, as specified); ``spread`` = n candidates at evenly spaced ranks from the best to the
+    worst (Score1 often saturates at the top of R1: every finalist tied, rho12 undefined; spread
+    tests whether Score1 predicts Stage II across its range)."""
+    import numpy as np
+
+    if how == "top":
+        return r1[:n]
+    if how == "spread":
+        idx = sorted({int(round(i)) for i in np.linspace(0, len(r1) - 1, min(n, len(r1)))})
+        return [r1[i] for i in idx]
+    raise ValueError(f"proxy_consistency.select must be 'top' or 'spread', got {how!r}")
+
+
 def _configs(params: dict[str, Any]) -> tuple[Any, Any]:
     pc = params["proxy_consistency"]
     out = []
@@ -78,7 +93,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
                         "stage3_fidelity": list(cfg3.train_seeds),
                         "manifest": {"stage2": cfg2.eval_episodes, "stage3": cfg3.eval_episodes},
                         "bootstrap": int(params.get("seed", 0))})
-        finalists = load_ranked_population(r1_path, n)
+        finalists = select_finalists(load_ranked_population(r1_path), n, str(pc.get("select", "top")))
         if len(finalists) < n:
             r.log("only %d candidates in %s (finalists %d)", len(finalists), r1_path, n)
         m2, c2 = measure(cfg2, finalists, cache / "stage2", train=train, evaluate=evaluate, log=r.log)
@@ -101,7 +116,9 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         stats.to_csv(files["stats"], index=False)
         meas.to_csv(files["measurements"], index=False)
         costs.to_csv(files["costs"], index=False)
-        intro = (f"Proxy consistency ({setting}): {len(finalists)} Stage I finalists (top of R1), "
+        how = str(pc.get("select", "top"))
+        intro = (f"Proxy consistency ({setting}): {len(finalists)} Stage I candidates "
+                 f"({'top of R1' if how == 'top' else 'evenly spaced ranks of R1'}), "
                  f"unrefined, at Stage II fidelity (K={cfg2.train_steps}, E={cfg2.eval_episodes}, "
                  f"seeds {list(cfg2.train_seeds)}) and Stage III fidelity (K={cfg3.train_steps}, "
                  f"E={cfg3.eval_episodes}, seeds {list(cfg3.train_seeds)}); outcome q = SR - CR at "
@@ -114,7 +131,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         files["tex"].write_text(px.to_latex(stats, top_k))
         px.plot_distributions(pairs, files["figure"], title=f"proxy consistency — {setting}")
         metrics = px.headline(stats)
-        metrics.update({"finalists": len(finalists),
+        metrics.update({"finalists": len(finalists), "select": how,
                         "finalists_distinct_score1": len({round(float(i.score), 12) for i in finalists
                                                           if i.score is not None}),
                         "trainings": int(len(costs)),
@@ -127,4 +144,4 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
     return {"files": {k: str(v) for k, v in files.items()}, "metrics": metrics, "table": wide}
 
 
-__all__ = ["run", "REFINED_DIRS", "MANIFEST_NOTE"]
+__all__ = ["run", "select_finalists", "REFINED_DIRS", "MANIFEST_NOTE"]
