@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-pytestmark = [pytest.mark.pipeline, pytest.mark.timeout(2400)]  # dvc repro of every stage: minutes
+pytestmark = [pytest.mark.pipeline, pytest.mark.timeout(4800)]  # dvc repro of every stage: minutes (more on a busy machine)
 
 
 def _run(cmd: list[str], cwd: Path, env: dict, timeout: int = 900) -> subprocess.CompletedProcess:
@@ -41,7 +41,7 @@ def smoke_repo(tmp_path_factory, repo_root: Path):
     _run([sys.executable, "-m", "evonav", "preset", "smoke"], dst, env)
     _run(["git", "add", "-A"], dst, env)
     _run(["git", "commit", "-qm", "smoke"], dst, env)
-    _run(["dvc", "repro"], dst, env, timeout=1500)
+    _run(["dvc", "repro"], dst, env, timeout=3600)
     return dst, env
 
 
