@@ -348,3 +348,71 @@ stages:
     metrics:
       - out/table_main_metrics.json:
           cache: false
+
+  # Issue 15 (b15): trained and classical policies on the same held-out scenarios, chosen by rule.
+  behaviour:
+    cmd: mkdir -p out/behaviour && papermill --engine evonav --log-level WARNING notebooks/behaviour.ipynb
+      out/behaviour/behaviour.ipynb -p params_path params.yaml -p outdir out/behaviour
+      && cp out/behaviour/metrics.json out/behaviour_metrics.json
+    deps:
+      - notebooks/behaviour.ipynb
+      - evonav/stages/behaviour.py
+      - evonav/report/behaviour.py
+      - evonav/sim
+      - evonav/rl
+      - out/baselines_learned
+      - out/final_evonav
+    params:
+      - preset
+      - settings
+      - sim
+      - eval
+      - table_main.human_num
+      - final_eval.train_seeds
+      - final_eval.episodes
+      - behaviour
+    outs:
+      - out/behaviour
+    metrics:
+      - out/behaviour_metrics.json:
+          cache: false
+
+  # The last stage: gathers every other stage's outs (nothing recomputed). A new analysis stage
+  # adds its out folder here (and its name to params overview.analyses).
+  overview:
+    cmd: mkdir -p out/overview && papermill --engine evonav --log-level WARNING notebooks/overview.ipynb
+      out/overview/overview.ipynb -p params_path params.yaml -p outdir out/overview
+      && cp out/overview/metrics.json out/overview_metrics.json
+    deps:
+      - notebooks/overview.ipynb
+      - evonav/stages/overview.py
+      - evonav/report/overview.py
+      - evonav/report/overview_figure.py
+      - out/system
+      - out/baselines_classical
+      - out/stage1
+      - out/stage2
+      - out/stage3
+      - out/eureka
+      - out/card
+      - out/baselines_learned
+      - out/final_evonav
+      - out/final_eureka
+      - out/final_card
+      - out/table_main
+      - out/behaviour
+      # merge: add the other issue-15 stages' outs here once their stages are in this file:
+      # - out/ablation
+      # - out/proxy_consistency
+      # - out/llm_comparison
+      # - out/cost
+    params:
+      - preset
+      - settings
+      - table_main.human_num
+      - overview
+    outs:
+      - out/overview
+    metrics:
+      - out/overview_metrics.json:
+          cache: false

@@ -126,3 +126,18 @@ llm:                      # proposer; see docs/llm.md for OpenAI-compatible serv
   max_attempts: 3
   offline_library: expert  # offline proposer: expert (CrowdNav++ terms/constants, labelled offline-expert) | neutral (generic terms, random weights: the no-LLM ablation)
   prices: {}
+
+behaviour:                # trajectories of trained and classical policies on the same held-out test scenarios (stage behaviour)
+  setting: null           # null = the first of settings
+  human_num: null         # H of the scan and the drawings (null = table_main.human_num)
+  train_seed: null        # whose models are drawn (null = the first of final_eval.train_seeds)
+  scan: null              # test seeds scanned, in manifest order (null = the final evaluation's E)
+  compare: [crowdnav, evonav]                   # the pair whose outcomes must differ
+  policies: [crowdnav, evonav, orca, social_force]
+  differing: 3            # k: the first k scanned scenarios where the compared outcomes differ
+  random: 2               # r: then r drawn with a seeded RNG from the rest
+  seed: 0                 # RNG seed of that draw
+  gifs: 2                 # the first gifs chosen scenarios get a GIF per policy
+
+overview:                 # the last stage: every table and figure of the run in one place
+  analyses: [ablation, proxy_consistency, llm_comparison, cost, behaviour]   # issue-15 stages shown (missing ones say so)

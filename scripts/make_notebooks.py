@@ -192,6 +192,42 @@ SPECS: dict[str, dict] = {
             "from IPython.display import Image\nImage(filename=f'{outdir}/progress.png')",
         ],
     },
+    "behaviour": {
+        "title": "Behaviour: trained and classical policies on the same held-out scenarios",
+        "text": "CrowdNav++'s and EvoNav's trained policies (the final evaluation's run folders, "
+                "training seed `behaviour.train_seed`) and ORCA / SF on the same `test` scenarios at "
+                "H = `behaviour.human_num`. Scenarios are chosen by rule, not by hand: the first k "
+                "scanned scenarios (manifest order) where the CrowdNav++ and EvoNav outcomes differ, "
+                "then r drawn with a seeded RNG from the rest (docs/fidelity.md). `behaviour.csv` has "
+                "each policy's outcome, time, path length and min distance on each, with why it was "
+                "chosen; a policy whose run is missing is listed with the reason.",
+        "show": [
+            "result['table']",
+            "from IPython.display import Image, display\nImage(filename=result['files']['figure'])",
+            "{k: v for k, v in result['metrics'].items()}",
+            "for g in result['gifs'][:4]:\n    print(g)\n    display(Image(filename=g))",
+        ],
+    },
+    "overview": {
+        "title": "Overview: every table and figure of this run",
+        "text": "The last stage. It gathers what every other stage wrote under `out/` (nothing is "
+                "recomputed): the run's preset, settings and H, the system, the classical "
+                "baselines, Stage I / II / III, the reward-design baselines, the final evaluation, "
+                "the main table (ours beside the paper's) and the analyses (ablation, proxy "
+                "consistency, LLM comparison, cost, behaviour). A stage that has not run shows as "
+                "missing. `overview.md` is the same as one Markdown file.",
+        "show": [
+            "from IPython.display import Image, Markdown, display\n\n"
+            "f = result['facts']\n"
+            "display(Markdown(f\"**preset {f['preset']}**, settings {', '.join(f['settings'])}, \"\n"
+            "                 f\"H = {f['H']}; {f['stages_run']} stages ran\"))\n"
+            "display(Image(filename=result['files']['figure']))",
+            "for sec in result['sections']:\n"
+            "    display(Markdown(f\"## {sec['title']}\\n\\n{sec['text']}\"))\n"
+            "    for fig in sec['figures']:\n"
+            "        display(Image(filename=fig, width=720))",
+        ],
+    },
 }
 
 
