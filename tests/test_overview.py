@@ -156,3 +156,28 @@ def test_every_preset_builds_the_behaviour_config(name):
     assert cfg.human_num == p["table_main"]["human_num"] and cfg.setting == p["settings"][0]
     assert cfg.train_seed == p["final_eval"]["train_seeds"][0]
     assert set(p["overview"]["analyses"]) >= {"behaviour", "cost", "ablation"}
+
+
+def test_cost_panel_reads_the_cost_table(tmp_path):
+    """The cost panel reads cost.csv in the cost stage's long layout (setting, method, part,
+    quantity, value, status)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from evonav.report.overview_figure import cost_panel
+
+    f = tmp_path / "out/cost/cost.csv"
+    f.parent.mkdir(parents=True)
+    pd.DataFrame([{"setting": "random", "method": m, "part": "search", "quantity": q,
+                   "value": v, "unit": "h", "status": "ok"}
+                  for m, q, v in (("EvoNav", "cpu_h", 1.5), ("EvoNav", "gpu_h", 0.0),
+                                  ("CARD", "cpu_h", 3.0), ("CARD", "gpu_h", 0.0))]).to_csv(f, index=False)
+    fig = Figure()
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    cost_panel(ax, tmp_path, ["random"])
+    heights = sorted(round(p.get_height(), 2) for p in ax.patches)
+    assert heights == [0.0, 0.0, 1.5, 3.0]
+    ax2 = fig.add_subplot(2, 1, 2)
+    cost_panel(ax2, tmp_path / "nowhere", ["random"])
+    assert "missing" in ax2.texts[0].get_text()

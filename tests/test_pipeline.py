@@ -139,3 +139,40 @@ def test_main_table_made_from_held_out_runs(smoke_repo):
         assert (repo / "out/table_main" / f).is_file(), f
     meta = json.loads((repo / "out/stage3/random/best/meta.json").read_text())
     assert {"id", "digest", "score"} <= set(meta)
+
+
+def test_behaviour_smoke_artifacts(smoke_repo):
+    """behaviour: CrowdNav++, EvoNav, ORCA and SF on the same chosen held-out scenarios, each
+    with a reason; learned models from the protocol's run folders; figures and metrics."""
+    import pandas as pd
+
+    repo, _ = smoke_repo
+    out = repo / "out/behaviour"
+    t = pd.read_csv(out / "behaviour.csv")
+    assert len(t) and set(t["policy"]) == {"crowdnav", "evonav", "orca", "social_force"}
+    assert (t["status"] == "ok").all() and t["reason"].notna().all()
+    assert t.groupby("seed")["policy"].nunique().eq(4).all() and (t["H"] == 20).all()
+    assert t["source"].str.contains("model.zip").sum() == 2 * t["seed"].nunique()
+    for f in ("behaviour.md", "behaviour.tex", "behaviour.png", "behaviour.pdf", "behaviour_scan.csv"):
+        assert (out / f).is_file(), f
+    assert len(list((out / "gifs").glob("*.gif"))) == 4
+    m = json.loads((repo / "out/behaviour_metrics.json").read_text())
+    assert m["scanned"] == 2 and m["missing"] == [] and "SR.EvoNav" in m
+
+
+def test_overview_smoke_artifacts(smoke_repo):
+    """overview: preset stated first, a section per stage, every embedded figure exists."""
+    repo, _ = smoke_repo
+    out = repo / "out/overview"
+    md = (out / "overview.md").read_text()
+    assert md.startswith("# Overview of the pipeline run (smoke preset)")
+    titles = re.findall(r"^## (.+)$", md, flags=re.M)
+    for t in ("Main table (paper Table 1)", "Stage I (analytical rules), random",
+              "Behaviour (trajectory comparison)", "Final evaluation (learned rows, held-out)"):
+        assert t in titles, t
+    for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md):
+        assert (out / link).resolve().is_file(), link
+    m = json.loads((repo / "out/overview_metrics.json").read_text())
+    assert m["preset"] == "smoke" and "behaviour" not in m["sections_missing"]
+    assert "table_main" not in m["sections_missing"] and not m["stages_failed"]
+    assert (out / "overview.png").is_file() and (out / "overview.ipynb").is_file()
