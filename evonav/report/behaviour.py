@@ -205,17 +205,21 @@ def to_latex(table: pd.DataFrame) -> str:
 
 def plot_panels(records: Mapping[tuple[int, str], Any], chosen: pd.DataFrame,
                 policies: Sequence[str], labels: Mapping[str, str],
-                missing: Mapping[str, str], path: str | Path, title: str = "") -> Path:
+                missing: Mapping[str, str], path: str | Path, title: str = "",
+                table: pd.DataFrame | None = None) -> Path:
     """Grid of trajectory panels: one row per chosen scenario, one column per policy, every
     panel on the same axes (the largest extent of all drawn episodes). Each panel is the
     project's renderer (:func:`evonav.sim.render.render_frame`) at the episode's last state with
     the whole robot path (start: black square, goal: star) and the humans' last
-    :data:`HUMAN_TRAIL` steps; a missing policy's panel says why."""
+    :data:`HUMAN_TRAIL` steps; a missing policy's panel says why. With ``table`` (the
+    :func:`chosen_table`), each panel also prints its path length and min distance."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from evonav.sim.render import ROBOT_COLOR, episode_extent, render_frame
 
+    stats = ({} if table is None else
+             {(int(r["seed"]), str(r["policy"])): r for _, r in table.iterrows() if r["status"] == "ok"})
     nr, nc = max(1, len(chosen)), max(1, len(policies))
     hw = max([episode_extent(r) for r in records.values()] or [7.0])
     fig = Figure(figsize=(3.3 * nc, 3.4 * nr + 0.4), layout="constrained")
@@ -241,6 +245,11 @@ def plot_panels(records: Mapping[tuple[int, str], Any], chosen: pd.DataFrame,
             rp = np.asarray(rec.robot_pos, float)
             ax.plot(rp[:, 0], rp[:, 1], color=ROBOT_COLOR, lw=1.8, zorder=4)
             ax.plot(*np.asarray(rec.robot_start, float), marker="s", color="k", ms=5, zorder=7)
+            row = stats.get((int(c["seed"]), p))
+            if row is not None:
+                ax.text(0.02, 0.02, f"path {row['path_length_m']:.1f} m\nmin dist {row['min_dist_m']:.2f} m",
+                        transform=ax.transAxes, fontsize=7, va="bottom",
+                        bbox={"fc": "white", "alpha": 0.7, "lw": 0})
         axes[i][0].set_ylabel(f"#{int(c['order'])} {c['kind']}\ny [m]", fontsize=8)
     if len(chosen) == 0:
         axes[0][0].text(0.5, 0.5, "no scenario chosen", ha="center", transform=axes[0][0].transAxes)

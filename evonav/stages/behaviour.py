@@ -280,7 +280,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
         files["tex"].write_text(bh.to_latex(table))
         bh.plot_panels(records, chosen, cfg.policies, labels, missing, files["figure"],
                        title=f"Behaviour on held-out scenarios ({cfg.preset}, {cfg.setting}, "
-                             f"H={cfg.human_num})")
+                             f"H={cfg.human_num})", table=table)
         write_json(files["metrics"], metrics)
         r.extra.update({"missing": missing, "gifs": [str(Path(g).relative_to(outdir)) for g in gifs],
                         "chosen": chosen.to_dict(orient="records")})
