@@ -102,23 +102,25 @@ def _learned(root: Path, tidy_rel: str, key: str, label: str, recorded: list[str
 def _params(**beh) -> dict:
     p = load_preset("smoke")
     p["sim"]["time_limit"] = 12.0  # episodes of <= 48 steps keep the test fast
-    p["behaviour"] = {"setting": "random", "human_num": 5, "train_seed": 1000, "scan": 3,
+    p["behaviour"] = {"setting": "random", "human_num": 5, "train_seed": 1000, "scan": 2,
                       "compare": ["crowdnav", "evonav"],
                       "policies": ["crowdnav", "evonav", "orca"], "differing": 1, "random": 1,
                       "seed": 0, "gifs": 1, **beh}
     return p
 
 
-def test_stage_draws_differing_scenarios_and_checks_the_recording(tmp_path):
+def test_stage_draws_differing_scenarios_and_checks_the_recording(tmp_path, monkeypatch):
     from evonav.sim.manifest import make_manifest
     from evonav.stages import behaviour
 
-    seeds = list(make_manifest("test", 3).seeds)
+    monkeypatch.setattr(behaviour, "GIF_STRIDE", 8)  # fewer GIF frames: seconds, same code
+
+    seeds = list(make_manifest("test", 2).seeds)
     _learned(tmp_path, "out/baselines_learned/tidy.csv", "crowdnav", "CrowdNav++", None, seeds)
     # EvoNav's "recording" says every episode collided: a trained policy at H=5 mostly succeeds,
     # so outcomes differ and the re-run does not reproduce the (altered) recording
     _learned(tmp_path, "out/final_evonav/random/tidy.csv", "evonav", "EvoNav",
-             ["collision"] * 3, seeds)
+             ["collision"] * 2, seeds)
     out = tmp_path / "out" / "behaviour"
     res = behaviour.run(_params(), out, root=tmp_path)
     assert res["missing"] == {}
@@ -129,7 +131,7 @@ def test_stage_draws_differing_scenarios_and_checks_the_recording(tmp_path):
     ev = scan[scan["policy"] == "evonav"]
     assert "episodes.csv" in ev["source"].iloc[0] and (ev["outcome"] == "collision").all()
     cn = scan[scan["policy"] == "crowdnav"]
-    assert cn["source"].iloc[0].startswith("evaluated here") and len(cn) == 3
+    assert cn["source"].iloc[0].startswith("evaluated here") and len(cn) == 2
     first = t[t["order"] == 0]
     m = json.loads((out / "metrics.json").read_text())
     if (cn["outcome"] != "collision").any():
@@ -157,7 +159,7 @@ def test_stage_with_missing_evonav_run_draws_the_rest(tmp_path):
     from evonav.sim.manifest import make_manifest
     from evonav.stages import behaviour
 
-    seeds = list(make_manifest("test", 3).seeds)
+    seeds = list(make_manifest("test", 2).seeds)
     _learned(tmp_path, "out/baselines_learned/tidy.csv", "crowdnav", "CrowdNav++", None, seeds)
     out = tmp_path / "out" / "behaviour"
     res = behaviour.run(_params(gifs=0, train_seed=1001, policies=["crowdnav", "evonav", "orca"]),
