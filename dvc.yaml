@@ -406,6 +406,7 @@ stages:
       # - out/proxy_consistency
       # - out/llm_comparison
       # - out/cost
+      # - out/card_trainall
     params:
       - preset
       - settings

@@ -64,7 +64,8 @@ def _fake_run(root: Path) -> None:
     _png(b / "behaviour.png")
     ab = out / "ablation/random"  # a per-setting analysis
     _run_json(ab, "ablation")
-    (ab / "ablation.md").write_text("| row | SR |\n|---|---|\n| Full | 0.9 (0.95) |\n")
+    (ab / "ablation.md").write_text("# Ablation\n\n| row | SR |\n|---|---|\n| Full | 0.9 (0.95) |\n"
+                                    "\n## random\n\nmore\n")
     (ab / "metrics.json").write_text(json.dumps({"Full.SR": 0.9}))
     _png(ab / "ablation_bars.png")
     _run_json(out / "stage3/random", "stage3", status="failed: RuntimeError: x")
@@ -103,6 +104,7 @@ def test_overview_gathers_present_stages_and_names_missing_ones(tmp_path):
         assert "missing (stage not run)" not in body[t], t
     ab = body["Stage ablation (paper Table 2), random"]
     assert "0.9 (0.95)" in ab and "Full.SR" in ab
+    assert "\n### Ablation\n" in ab and "\n#### random\n" in ab  # the stage's headings nest
     assert "g1-c0" in body["Stage I (analytical rules), random"]
     links = _links(md)
     assert len(links) >= 6

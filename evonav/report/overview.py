@@ -23,8 +23,8 @@ import pandas as pd
 
 MISSING = "missing (stage not run)"
 #: Top-level folders of out/ that are per-setting (``out/<stage>/<setting>/``).
-PER_SETTING = ("stage1", "stage2", "stage3", "eureka", "card", "final_evonav", "final_eureka",
-               "final_card")
+PER_SETTING = ("stage1", "stage2", "stage3", "eureka", "card", "card_trainall", "final_evonav",
+               "final_eureka", "final_card")
 SETTINGS = ("random", "no_random")
 #: Section titles of the issue-15 analyses (others: the stage name).
 ANALYSIS_TITLES = {"ablation": "Stage ablation (paper Table 2)",
@@ -72,6 +72,19 @@ def md_table(df: pd.DataFrame, digits: int = 3) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(f(v) for v in r) + " |" for r in df.itertuples(index=False)]
     return "\n".join(lines)
+
+
+def demote(md: str, by: int = 2) -> str:
+    """Markdown with every ATX heading ``by`` levels deeper (a stage's own ``#`` / ``##``
+    headings become sub-headings of its overview section); fenced code is left alone."""
+    out, fenced = [], False
+    for line in md.splitlines():
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        if not fenced and line.startswith("#"):
+            line = "#" * by + line
+        out.append(line)
+    return "\n".join(out)
 
 
 def scalars(d: Mapping[str, Any] | None, limit: int = 40) -> pd.DataFrame:
@@ -148,7 +161,7 @@ def classical_section(root: Path) -> Section:
     gifs = _figs(root / "out/baselines_classical/gifs", ["*.png"])[:2]
     return Section("baselines_classical", "Classical baselines (SF, ORCA)",
                    text="Held-out `test` manifest, one deterministic evaluation per policy "
-                        "(SR/CR/TR in %).\n\n" + f.read_text(), figures=gifs)
+                        "(SR/CR/TR in %).\n\n" + demote(f.read_text()), figures=gifs)
 
 
 def _ranking(pop: Any, cols: Sequence[str], n: int = 5) -> str:
@@ -171,7 +184,9 @@ def search_sections(root: Path, settings: Sequence[str]) -> list[Section]:
              ("round_metrics.png",), ("best_id", "best_SR", "best_CR", "untrained_SR", "env_steps",
                                       "train_cpu_s", "proposer")),
             ("eureka", "Eureka search", (), ("progress.png",), ()),
-            ("card", "CARD search", (), ("progress.png",), ()))
+            ("card", "CARD search", (), ("progress.png",), ()),
+            ("card_trainall", "CARD search, trains even when TPE fails (released code)", (),
+             ("progress.png",), ()))
     out = []
     for stage, title, cols, figs, keys in spec:
         for s in settings:
@@ -209,7 +224,7 @@ def main_table_section(root: Path) -> Section:
     f = root / "out/table_main/main_table.md"
     if not f.is_file():
         return _missing("table_main", "Main table (paper Table 1)")
-    return Section("table_main", "Main table (paper Table 1)", text=f.read_text(),
+    return Section("table_main", "Main table (paper Table 1)", text=demote(f.read_text()),
                    figures=_figs(root / "out/table_main", ["bars.png"]))
 
 
@@ -226,7 +241,7 @@ def analysis_sections(root: Path, stage: str) -> list[Section]:
     for folder in folders:
         key = stage if folder == base else f"{stage}/{folder.name}"
         t = title if folder == base else f"{title}, {folder.name}"
-        text = (folder / f"{stage}.md").read_text()
+        text = demote((folder / f"{stage}.md").read_text())
         m = read_json(folder / "metrics.json")
         if isinstance(m, dict):
             text += "\n\nHeadline numbers (`metrics.json`):\n\n" + md_table(scalars(m, limit=25))
