@@ -390,6 +390,7 @@ stages:
       - evonav/report/overview_figure.py
       - out/system
       - out/baselines_classical
+      - data/trajectories
       - out/stage1
       - out/stage2
       - out/stage3

@@ -18,7 +18,6 @@ Tables are pandas DataFrames; distances in m, times in s.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -266,14 +265,6 @@ def _wrap(text: str, width: int) -> str:
     import textwrap
 
     return "\n".join(textwrap.wrap(str(text), width)) or str(text)
-
-
-def finite_or_none(v: Any) -> Any:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return v
-    return f if math.isfinite(f) else None
 
 
 __all__ = ["SCAN_COLUMNS", "CHOSEN_COLUMNS", "select_scenarios", "scan_metrics", "chosen_table",

@@ -91,14 +91,16 @@ def scalars(d: Mapping[str, Any] | None, limit: int = 40) -> pd.DataFrame:
     """The scalar entries of a metrics dict as a (key, value) table."""
     rows = [(k, v) for k, v in (d or {}).items()
             if isinstance(v, (int, float, str, bool)) or v is None][:limit]
-    return pd.DataFrame(rows, columns=["metric", "value"])
+    return pd.DataFrame(rows, columns=["metric", "value"], dtype=object)  # ints stay ints
 
 
 def run_records(root: Path) -> pd.DataFrame:
     """Every stage's ``run.json`` under ``root/out`` (depth <= 2): stage, folder, status,
     preset, settings, H of the main table, wall time."""
     rows = []
-    for p in sorted(list((root / "out").glob("*/run.json")) + list((root / "out").glob("*/*/run.json"))):
+    found = [*(root / "out").glob("*/run.json"), *(root / "out").glob("*/*/run.json"),
+             *(root / "data/trajectories").glob("*/run.json")]
+    for p in sorted(found):
         rec = read_json(p)
         if not isinstance(rec, dict):
             continue
@@ -170,6 +172,23 @@ def _ranking(pop: Any, cols: Sequence[str], n: int = 5) -> str:
         return "(no ranking)"
     df = pd.DataFrame(rk[:n])
     return md_table(df[[c for c in cols if c in df.columns]])
+
+
+def dataset_sections(root: Path, settings: Sequence[str]) -> list[Section]:
+    """The Stage I dataset of each setting (``data/trajectories/<s>/stats.json`` and figure)."""
+    out = []
+    for s in settings:
+        folder = root / "data/trajectories" / s
+        st = (read_json(folder / "stats.json") or {}).get(s)
+        t = f"Stage I dataset, {s}"
+        if not isinstance(st, dict):
+            out.append(_missing(f"collect/{s}", t))
+            continue
+        flat = {k: v for k, v in st.items() if not isinstance(v, dict)}
+        flat.update({f"outcome.{k}": v for k, v in (st.get("outcomes") or {}).items()})
+        out.append(Section(f"collect/{s}", t, text=md_table(scalars(flat)),
+                           figures=_figs(folder, [f"scenario_{s}.png"])))
+    return out
 
 
 def search_sections(root: Path, settings: Sequence[str]) -> list[Section]:
@@ -262,7 +281,8 @@ def collect(root: str | Path, params: Mapping[str, Any], analyses: Sequence[str]
     runs_text = (md_table(runs[["stage", "folder", "status", "preset", "settings", "H", "wall_s"]])
                  if len(runs) else "no stage has run")
     sections = [Section("run", "Run: preset, settings, H", text=runs_text), system_section(root),
-                classical_section(root), *search_sections(root, settings),
+                classical_section(root), *dataset_sections(root, settings),
+                *search_sections(root, settings),
                 final_section(root, h), main_table_section(root)]
     for a in analyses:
         sections += analysis_sections(root, a)
