@@ -141,3 +141,17 @@ proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candida
   bootstrap: 500         # seeded paired resamples of candidates for the 95 % interval of each rho
   workers: 2              # parallel trainings
   cache_dir: runs/proxy_consistency   # trainings + evaluations (outside DVC outs: analysis params do not retrain)
+behaviour:                # trajectories of trained and classical policies on the same held-out test scenarios (stage behaviour)
+  setting: null           # null = the first of settings
+  human_num: null         # H of the scan and the drawings (null = table_main.human_num)
+  train_seed: null        # whose models are drawn (null = the first of final_eval.train_seeds)
+  scan: null              # test seeds scanned, in manifest order (null = the final evaluation's E)
+  compare: [crowdnav, evonav]                   # the pair whose outcomes must differ
+  policies: [crowdnav, evonav, orca, social_force]
+  differing: 1            # k: the first k scanned scenarios where the compared outcomes differ
+  random: 1               # r: then r drawn with a seeded RNG from the rest
+  seed: 0                 # RNG seed of that draw
+  gifs: 1                 # the first gifs chosen scenarios get a GIF per policy
+
+overview:                 # the last stage: every table and figure of the run in one place
+  analyses: [ablation, proxy_consistency, llm_comparison, cost, behaviour]   # issue-15 stages shown (missing ones say so)
