@@ -126,3 +126,22 @@ llm:                      # proposer; see docs/llm.md for OpenAI-compatible serv
   max_attempts: 3
   offline_library: expert  # offline proposer: expert (CrowdNav++ terms/constants, labelled offline-expert) | neutral (generic terms, random weights: the no-LLM ablation)
   prices: {}
+
+llm_comparison:           # the paper's LLM comparison: the EvoNav search once per proposer configuration, each winner retrained and evaluated by the final protocol (docs/fidelity.md "LLM comparison")
+  stages: 1               # search stages per configuration: 1 (Stage I, winner R1[0]) | 2 (I+II, R2[0]) | 3 (full search, Stage III's best)
+  setting: null           # simulator setting (null = the first of settings)
+  reach_timeout_s: 3      # a server that does not answer GET <base_url>/models in this time is reported "not run"
+  baseline: crowdnav      # final_eval.methods key of the reference row
+  paper_values: evonav/report/paper_llm_comparison.csv
+  runs:                   # label (folder out/llm_comparison/runs/<label>), size, transcript (a recorded run folder to replay, null = record), then llm keys
+    - {label: offline-expert, size: null, proposer: offline, offline_library: expert, base_url: null, model: null, temperature: 1.0, transcript: null}
+    - {label: offline-neutral, size: null, proposer: offline, offline_library: neutral, base_url: null, model: null, temperature: 1.0, transcript: null}
+
+cost:                     # the paper's cost table (tab:cost_simple) from the recorded accounting of every stage (docs/fidelity.md "Cost")
+  settings: null          # settings to tabulate (null = settings)
+  prices:                 # GPU and token prices derived from the paper's cost table; cpu_per_hour is ours
+    gpu_per_hour: 0.50    # $ per GPU-hour: $18.00 / 36 h (CARD) = $4.60 / 9.2 h (EvoNav)
+    cpu_per_hour: 0.04    # $ per CPU-core-hour: our assumption (about one on-demand cloud vCPU), prices CPU-only runs
+    prompt_per_1m: 0.2917 # $ per 1M tokens: $0.21 / 720K (EvoNav; CARD's 72K -> $0.021, printed $0.02); one blended rate
+    completion_per_1m: 0.2917
+  paper_values: evonav/report/paper_cost.csv
