@@ -348,3 +348,113 @@ stages:
     metrics:
       - out/table_main_metrics.json:
           cache: false
+
+  # Issue 15 (l15): CARD once more with card.skip_training_on_tpe_fail: false (the released code
+  # trains a reward that fails TPE anyway), so the cost table shows CARD in both skip settings
+  # from a real run. Its winner does not feed the main table.
+  card_trainall:
+    foreach: ${settings}
+    do:
+      cmd: mkdir -p out/card_trainall/${item} && papermill --engine evonav --log-level WARNING notebooks/card_trainall.ipynb
+        out/card_trainall/${item}/card_trainall.ipynb -p params_path params.yaml -p outdir out/card_trainall/${item}
+        -p setting ${item} && cp out/card_trainall/${item}/metrics.json out/card_trainall_${item}_metrics.json
+      deps:
+        - notebooks/card_trainall.ipynb
+        - evonav/stages/card_trainall.py
+        - evonav/stages/card.py
+        - evonav/stages/_baseline.py
+        - evonav/search
+        - evonav/rl
+        - evonav/sim
+        - evonav/rewards
+        - evonav/llm
+      params:
+        - preset
+        - seed
+        - sim
+        - eval
+        - stage3
+        - card
+        - llm
+      outs:
+        - out/card_trainall/${item}:
+            persist: true
+      metrics:
+        - out/card_trainall_${item}_metrics.json:
+            cache: false
+
+  # The paper's LLM comparison: the EvoNav search once per llm_comparison.runs entry (its own
+  # transcripts under out/llm_comparison/runs/<label>/), each winner through the final protocol
+  # (shared cache), plus CrowdNav++ (a cache hit after baselines_learned). Persistent: the
+  # searches resume and keep their recordings.
+  llm_comparison:
+    cmd: mkdir -p out/llm_comparison && papermill --engine evonav --log-level WARNING notebooks/llm_comparison.ipynb
+      out/llm_comparison/llm_comparison.ipynb -p params_path params.yaml -p outdir out/llm_comparison
+      && cp out/llm_comparison/metrics.json out/llm_comparison_metrics.json
+    deps:
+      - notebooks/llm_comparison.ipynb
+      - evonav/stages/llm_comparison.py
+      - evonav/report/llm_comparison.py
+      - evonav/report/paper_llm_comparison.csv
+      - evonav/stages/stage1.py
+      - evonav/stages/stage2.py
+      - evonav/stages/stage3.py
+      - evonav/stages/_refine.py
+      - evonav/search
+      - evonav/rl
+      - evonav/sim
+      - evonav/rewards
+      - evonav/llm
+      - evonav/prompts
+      - data/trajectories
+      - out/baselines_learned/tidy.csv
+    params:
+      - preset
+      - seed
+      - settings
+      - sandbox
+      - sim
+      - eval
+      - stage1
+      - stage2
+      - stage3
+      - llm
+      - final_eval
+      - table_main.human_num
+      - llm_comparison
+    outs:
+      - out/llm_comparison:
+          persist: true
+    metrics:
+      - out/llm_comparison_metrics.json:
+          cache: false
+
+  # The paper's cost table from the recorded accounting of every search and final stage.
+  cost:
+    cmd: mkdir -p out/cost && papermill --engine evonav --log-level WARNING notebooks/cost.ipynb
+      out/cost/cost.ipynb -p params_path params.yaml -p outdir out/cost
+      && cp out/cost/metrics.json out/cost_metrics.json
+    deps:
+      - notebooks/cost.ipynb
+      - evonav/stages/cost.py
+      - evonav/report/cost.py
+      - evonav/report/paper_cost.csv
+      - out/stage1
+      - out/stage2
+      - out/stage3
+      - out/final_evonav
+      - out/eureka
+      - out/final_eureka
+      - out/card
+      - out/final_card
+      - out/card_trainall
+      - out/baselines_learned/tidy.csv
+    params:
+      - preset
+      - settings
+      - cost
+    outs:
+      - out/cost
+    metrics:
+      - out/cost_metrics.json:
+          cache: false

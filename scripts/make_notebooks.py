@@ -192,6 +192,48 @@ SPECS: dict[str, dict] = {
             "from IPython.display import Image\nImage(filename=f'{outdir}/progress.png')",
         ],
     },
+    "card_trainall": {
+        "title": "CARD, training every sample (skip_training_on_tpe_fail: false)",
+        "per_setting": True,
+        "text": "The CARD stage once more with one override: a reward that fails Trajectory Preference "
+                "Evaluation is trained anyway (the released code's behaviour; the `card` stage follows "
+                "the paper's reading and skips it). It exists so the cost table shows CARD in both skip "
+                "settings from a real run; its winner does not feed the main table.",
+        "show": [
+            "result",
+            "import pandas as pd\npd.read_csv(f'{outdir}/history.csv')",
+            "pd.read_csv(f'{outdir}/costs.csv')",
+        ],
+    },
+    "llm_comparison": {
+        "title": "LLM comparison (paper appendix, tab:llm_comparison)",
+        "text": "The EvoNav search once per proposer configuration of `llm_comparison.runs` (Stage I, "
+                "or Stages I..III per `llm_comparison.stages`), each with its own recorded transcript in "
+                "`runs/<label>/stage<k>/llm`; each winner is retrained with fresh seeds and evaluated on "
+                "the held-out test manifest by the final-evaluation protocol, beside CrowdNav++. A "
+                "configuration whose server does not answer is reported *not run* with the reason; one "
+                "with a `transcript` replays it without a server. SR in percent at the main table's H; "
+                "tokens and cost from the usage ledgers.",
+        "show": [
+            "result['table']",
+            "from IPython.display import Image\nImage(filename=result['files']['figure'])",
+            "import pandas as pd\npd.read_csv(result['files']['csv'])[['label', 'status', 'reason', 'SR', 'SR_std', 'n_seeds', 'tokens', 'tokens_kind', 'cost_usd', 'winner', 'sr_source']]",
+        ],
+    },
+    "cost": {
+        "title": "Cost per method (paper appendix, tab:cost_simple)",
+        "text": "Trainings, env-steps, CPU-hours, GPU-hours, LLM calls and tokens of every method "
+                "(EvoNav by stage and its final evaluation, Eureka, CARD in both skip settings, "
+                "CrowdNav++), read from the recorded accounting (`costs.csv`, `tidy.csv`, `run.json`, "
+                "the usage ledgers), priced at `cost.prices` (GPU and token prices derived from the "
+                "paper's table), and the savings EvoNav vs CARD. On a CPU-only run GPU-hours are 0: the "
+                "CPU-priced total then carries the comparison. `cost.csv` names the file behind every number.",
+        "show": [
+            "result['table']",
+            "result['savings']",
+            "from IPython.display import Image\nImage(filename=result['files']['figure'])",
+        ],
+    },
 }
 
 
