@@ -139,3 +139,66 @@ def test_main_table_made_from_held_out_runs(smoke_repo):
         assert (repo / "out/table_main" / f).is_file(), f
     meta = json.loads((repo / "out/stage3/random/best/meta.json").read_text())
     assert {"id", "digest", "score"} <= set(meta)
+
+
+def test_llm_comparison_smoke_artifacts(smoke_repo):
+    """llm_comparison (issue 15): the two offline libraries and CrowdNav++, each SR from the
+    final protocol; CrowdNav++ is the baselines_learned run (same run keys: a cache hit) and the
+    offline-expert search repeats the main Stage I."""
+    import pandas as pd
+
+    repo, _ = smoke_repo
+    out = repo / "out/llm_comparison"
+    t = pd.read_csv(out / "llm_comparison.csv").set_index("label")
+    assert list(t.index) == ["offline-expert", "offline-neutral", "CrowdNav++"]
+    assert (t["status"] == "ok").all() and t["SR"].notna().all() and (t["preset"] == "smoke").all()
+    assert t["sr_source"].str.contains("tidy.csv").all()
+    base = pd.read_csv(repo / "out/baselines_learned/tidy.csv")
+    keys = set(base[(base["method"] == "crowdnav") & (base["setting"] == "random")]["run_key"])
+    assert set(t.loc["CrowdNav++", "sr_source"].split(" runs ")[1].split(",")) == keys
+    main = json.loads((repo / "out/stage1/random/population.json").read_text())["candidates"][0]
+    assert (out / "runs/offline-expert/winner/reward.py").read_text() == main["source"]
+    for f in ("llm_comparison.md", "llm_comparison.tex", "llm_comparison.png", "llm_comparison.pdf"):
+        assert (out / f).is_file(), f
+    assert (repo / "out/llm_comparison_metrics.json").is_file()
+
+
+def test_card_trainall_smoke_artifacts(smoke_repo):
+    """card_trainall (issue 15): CARD with skip_training_on_tpe_fail false, same files as card."""
+    import pandas as pd
+
+    repo, _ = smoke_repo
+    m = json.loads((repo / "out/card_trainall/random/metrics.json").read_text())
+    assert m["skip_training_on_tpe_fail"] is False
+    assert json.loads((repo / "out/card/random/metrics.json").read_text())["skip_training_on_tpe_fail"] is True
+    c = pd.read_csv(repo / "out/card_trainall/random/costs.csv")
+    assert len(c) == m["trainings"] and {"env_steps", "cpu_s", "gpu_s"} <= set(c.columns)
+    assert (repo / "out/card_trainall/random/llm_calls.csv").is_file()
+
+
+def test_cost_smoke_artifacts(smoke_repo):
+    """cost (issue 15): every method part from its recorded files; CPU-only: GPU savings undefined,
+    CPU savings computed."""
+    import pandas as pd
+
+    repo, _ = smoke_repo
+    long = pd.read_csv(repo / "out/cost/cost.csv")
+    ok = long[long["status"] == "ok"]
+    parts = set(zip(ok["method"], ok["part"]))
+    for mp in [("EvoNav", "Stage I"), ("EvoNav", "Stage II"), ("EvoNav", "Stage III"),
+               ("EvoNav", "search"), ("EvoNav", "final evaluation"), ("Eureka", "search"),
+               ("CARD", "search"), ("CARD (train anyway)", "search"), ("CrowdNav++", "final evaluation")]:
+        assert mp in parts, mp
+    v = long.set_index(["setting", "method", "part", "quantity"])["value"]
+    for method, folder in (("CARD", "card"), ("CARD (train anyway)", "card_trainall"),
+                           ("EvoNav", "stage2")):
+        part = "Stage II" if method == "EvoNav" else "search"
+        c = pd.read_csv(repo / f"out/{folder}/random/costs.csv")
+        assert v[("random", method, part, "trainings")] == len(c)
+        assert v[("random", method, part, "env_steps")] == c["env_steps"].sum()
+    sv = long[(long["part"] == "savings") & (long["quantity"] == "cpu_savings")]
+    assert (sv["status"] == "ok").all() and len(sv) == 2
+    assert long["paper"].notna().sum() >= 12
+    for f in ("cost.md", "cost.tex", "cost.png", "cost.pdf"):
+        assert (repo / "out/cost" / f).is_file(), f
+    assert (repo / "out/cost_metrics.json").is_file()

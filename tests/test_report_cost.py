@@ -182,3 +182,14 @@ def test_stage_writes_its_artifacts(root, tmp_path):
     assert m["random.EvoNav_vs_CARD.gpu_savings"] == pytest.approx(100.0)
     md = (tmp_path / "cost_out" / "cost.md").read_text()
     assert "paper 36" in md and "Savings" in md
+
+
+@pytest.mark.parametrize("name", ["smoke", "laptop", "paper"])
+def test_every_preset_prices_like_the_paper(name):
+    from evonav.params import load_preset
+
+    p = load_preset(name)
+    prices = rc.Prices.from_params(p["cost"]["prices"])
+    assert prices.gpu_per_hour == pytest.approx(18.00 / 36) == pytest.approx(4.60 / 9.2)
+    assert prices.prompt_per_1m == pytest.approx(0.21 / 0.72, rel=1e-3)
+    assert rc.Prices() == prices
