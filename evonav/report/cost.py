@@ -285,7 +285,7 @@ def build_long(root: str | Path, settings: Iterable[str], prices: Prices,
 
 #: Columns of the display table: (quantity, header, format).
 DISPLAY = (("trainings", "trainings", "{:.0f}"), ("env_steps", "env-steps", "{:,.0f}"),
-           ("cpu_h", "CPU-h", "{:.3f}"), ("gpu_h", "GPU-h", "{:.3f}"),
+           ("cpu_h", "CPU-h", "{:.4g}"), ("gpu_h", "GPU-h", "{:.4g}"),
            ("llm_calls", "LLM calls", "{:.0f}"), ("tokens", "tokens", "{:,.0f}"),
            ("gpu_usd", "GPU $", "{:.2f}"), ("llm_usd", "LLM $", "{:.4f}"),
            ("total_usd", "total $ (GPU+LLM)", "{:.2f}"),
@@ -304,6 +304,10 @@ def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     paper's value in brackets where it has one."""
     out = []
     parts = long[long["part"] != "savings"]
+    methods = list(dict.fromkeys(m for m, *_ in SOURCES))
+    order = ("Stage I", "Stage II", "Stage III", "search", "final evaluation")
+    parts = parts.assign(_m=parts["method"].map(methods.index), _p=parts["part"].map(order.index))
+    parts = parts.sort_values(["_m", "_p"], kind="stable")
     for (s, m, p), g in parts.groupby(["setting", "method", "part"], sort=False):
         by = {r["quantity"]: r for _, r in g.iterrows()}
         out.append({"setting": s, "method": m, "part": p,

@@ -127,7 +127,8 @@ def display(table: pd.DataFrame) -> pd.DataFrame:
         return fmt.format(f) if math.isfinite(f) else "–"
 
     return pd.DataFrame([{
-        "row": r["label"], "model": r["model"], "size": r["size"] if isinstance(r["size"], str) else "?",
+        "row": r["label"], "model": r["model"], "size": r["size"] if isinstance(r["size"], str)
+        else "-" if r["proposer"] == "offline" else "?",
         "SR % (ours)": _pm(r["SR"], r["SR_std"]) if r["status"] == "ok" else r["status"],
         "SR % (paper)": num(r["paper_SR"], "{:.1f}"),
         "tokens": num(r["tokens"], "{:,.0f}"), "cost $": num(r["cost_usd"], "{:.4f}"),
