@@ -395,6 +395,7 @@ stages:
       - notebooks/llm_comparison.ipynb
       - evonav/stages/llm_comparison.py
       - evonav/report/llm_comparison.py
+      - evonav/stages/_reach.py
       - evonav/report/paper_llm_comparison.csv
       - evonav/stages/stage1.py
       - evonav/stages/stage2.py

@@ -17,7 +17,7 @@ import pytest
 
 from evonav.data.collect import collect_dataset
 from evonav.llm.fake_server import FakeChatServer
-from evonav.llm.reach import server_reachable
+from evonav.stages._reach import server_reachable
 from evonav.params import load_preset
 from evonav.report import llm_comparison as rl
 from evonav.rl.protocol import METRICS

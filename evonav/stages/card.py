@@ -34,14 +34,8 @@ def _summary(search: CardSearch) -> dict[str, Any]:
             "tpe_wall_s": sum(it.get("tpe_wall_s", 0.0) for it in search.iterations)}
 
 
-def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None = None, *,
-        skip_training_on_tpe_fail: bool | None = None) -> dict[str, Any]:
-    """CARD in ``setting``. ``skip_training_on_tpe_fail`` overrides ``card.skip_training_on_tpe_fail``
-    when given (the ``card_trainall`` stage runs the released code's reading, ``False``); the
-    override is written into the params, so the fingerprint, run.json and metrics record it."""
-    if skip_training_on_tpe_fail is not None:
-        params = {**params, "card": {**params["card"],
-                                     "skip_training_on_tpe_fail": bool(skip_training_on_tpe_fail)}}
+def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None = None
+        ) -> dict[str, Any]:
     cfg = config_from_params(params)
     return run_baseline(params, outdir, stage="card", setting=setting,
                         make_search=lambda p, t, chat, out, log: CardSearch(cfg, t, chat, out,

@@ -30,12 +30,12 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from evonav.llm.factory import PROPOSERS
-from evonav.llm.reach import server_reachable
 from evonav.report import llm_comparison as rl
 from evonav.rl.protocol import Method, methods_from_params, run_protocol
 from evonav.rl.protocol import config_from_params as protocol_config
 from evonav.runrecord import start_run, write_json
 from evonav.stages._common import with_setting
+from evonav.stages._reach import server_reachable
 
 #: Keys of a run entry that are not ``llm`` keys.
 OWN_KEYS = ("label", "size", "transcript")

@@ -1,5 +1,7 @@
-"""Is an OpenAI-compatible server there? A short ``GET <base_url>/models`` before a long run, so a
-dead server is reported at once (with the reason) instead of after the client's retries."""
+"""Is an OpenAI-compatible server there? A short ``GET <base_url>/models`` before a long run (the
+``llm_comparison`` stage), so a dead server is reported at once, with the reason, instead of after
+the client's retries. (Kept out of ``evonav/llm`` so the search stages' DVC dependencies do not
+change.)"""
 
 from __future__ import annotations
 
