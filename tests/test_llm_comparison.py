@@ -196,3 +196,33 @@ def test_real_protocol_on_a_tiny_budget(dataset, tmp_path):
     tidy = pd.read_csv(tmp_path / "out/runs/offline-neutral/final/tidy.csv")
     assert tidy["ok"].all() and re.search(r"winner/reward\.py", tidy["reward"].iloc[0])
     assert t.loc["offline-neutral", "SR"] == pytest.approx(100 * tidy["SR"].mean())
+
+
+def test_a_failing_row_does_not_stop_the_others(dataset, tmp_path, monkeypatch):
+    """A search that raises and a final evaluation that raises are rows with the reason."""
+    calls = {"n": 0}
+
+    def flaky(cfg, methods, settings, outdir, log):
+        calls["n"] += 1
+        if methods[0].key == "lc_breaks":
+            raise RuntimeError("workers died")
+        return fake_final_eval(cfg, methods, settings, outdir, log)
+
+    monkeypatch.setattr(lc, "_final_eval", flaky)
+    runs = [{"label": "breaks", "proposer": "offline"},
+            {"label": "no-data", "proposer": "offline", "offline_library": "neutral"}]
+    p = _params(dataset, tmp_path, runs)
+    real_search_params = lc.search_params
+
+    def search_params(params, run, rundir, k):
+        q = real_search_params(params, run, rundir, k)
+        if run.label == "no-data":
+            q["stage1"] = dict(q["stage1"], dataset=str(tmp_path / "nowhere"))
+        return q
+
+    monkeypatch.setattr(lc, "search_params", search_params)
+    lc.run(p, tmp_path / "out")
+    t = pd.read_csv(tmp_path / "out" / "llm_comparison.csv").set_index("label")
+    assert t.loc["breaks", "status"] == "failed" and "workers died" in t.loc["breaks", "reason"]
+    assert t.loc["no-data", "status"] == "failed" and "search failed" in t.loc["no-data", "reason"]
+    assert t.loc["CrowdNav++", "status"] == "ok" and calls["n"] == 2

@@ -182,10 +182,17 @@ def _one(params: Mapping[str, Any], cc: ComparisonConfig, run: LLMRun, rundir: P
         reward = winner(rundir, cc.stages)
     except Exception as e:  # a failed search is a row, not the end of the stage
         log(f"{run.label}: search failed: {type(e).__name__}: {e}")
-        return rl.not_run(run, "failed", f"search failed: {type(e).__name__}: {str(e).splitlines()[0][:300]}",
+        first = str(e).splitlines()[0][:300] if str(e) else ""
+        return rl.not_run(run, "failed", f"search failed: {type(e).__name__}: {first}",
                           ledgers=rl.ledger_files(rundir, cc.stages))
     method = Method(key=run.key, label=run.label, reward=f"file:{reward}", policy=policy)
-    tidy = _final_eval(pcfg, [method], [cc.setting], rundir / "final", log)
+    try:
+        tidy = _final_eval(pcfg, [method], [cc.setting], rundir / "final", log)
+    except Exception as e:  # e.g. the training workers died: this row fails, the others go on
+        log(f"{run.label}: final evaluation failed: {type(e).__name__}: {e}")
+        return rl.not_run(run, "failed", f"final evaluation failed: {type(e).__name__}: "
+                          f"{str(e).splitlines()[0][:300] if str(e) else ''}",
+                          ledgers=rl.ledger_files(rundir, cc.stages))
     return rl.row(run, tidy, rundir / "final" / "tidy.csv", cc.human_num,
                   rl.ledger_files(rundir, cc.stages), replayed=replayed,
                   prices=run.llm.get("prices") or (params.get("llm") or {}).get("prices") or {},
