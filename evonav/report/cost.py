@@ -9,8 +9,9 @@ Per method x part x setting (:data:`SOURCES`):
   ``train_gpu_s``, recorded when the run was trained, also when the stage found it cached);
   Stage I trains nothing: its CPU is the stage's own (``run.json`` ``cpu_s + cpu_children_s``:
   the stage process and its sandboxed scoring workers);
-* ``stage_cpu_h`` (search stages): ``run.json`` of the stage's last invocation, everything the
-  process and its reaped children used (trainings, evaluations, rollouts), for reference;
+* ``stage_cpu_h`` (search stages, for reference, not priced): ``run.json`` of the stage's last
+  invocation, the process and its reaped children; training workers started by the forkserver are
+  not its children, so this is a lower bound;
 * LLM calls and tokens: the usage ledger (``llm/usage.jsonl`` of EvoNav's stages, ``llm_calls.csv``
   of Eureka / CARD), prompt + completion tokens as the server reported them;
 * money at :class:`Prices` (params ``cost.prices``; defaults derived from the paper's table,
