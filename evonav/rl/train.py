@@ -661,11 +661,14 @@ def _confine(limits: Any, *, outdir: str | os.PathLike | None = None,
 
     The same OS layers as the Stage I candidate processes (:func:`evonav.rewards.confine.confine`),
     in the training profile: writes only beneath ``outdir`` (model, logs) and ``write_dirs``
-    (the result file), threads allowed (forks still denied), files up to
+    (the result file, also the scratch folder of numba functions decorated from now on), threads
+    allowed (forks still denied), files up to
     :data:`TRAIN_FSIZE_MB`, 64 spare descriptors, address space = now + ``memory_mb`` +
     :data:`TRAIN_BASE_MB` (none on CUDA, whose driver reserves huge virtual ranges; the GPU
     device files stay readable and writeable). ``uid``: the worker slot's uid when started as
-    root (None: keep the uid). Call it before the candidate's source is executed.
+    root (None: keep the uid). Call it before the candidate's source is executed. numba cache
+    saves become best-effort (:func:`evonav.rl.jitcache.readonly_jit_cache`): a kernel first
+    compiled here stays in memory instead of failing on the read-only ``__pycache__``.
 
     Returns the :class:`~evonav.rewards.confine.ConfineReport` as a dict.
     """
@@ -691,6 +694,11 @@ def _confine(limits: Any, *, outdir: str | os.PathLike | None = None,
                   fsize_mb=TRAIN_FSIZE_MB, spare_fds=64, allow_threads=True)
     if cuda:
         rep.notes.append("CUDA: no RLIMIT_AS (the driver reserves large virtual ranges)")
+    from evonav.rl.jitcache import readonly_jit_cache
+
+    jit = readonly_jit_cache(write_dirs[0] if write_dirs else None)
+    rep.notes.append(f"numba cache: saves best-effort (read-only project), new functions cache "
+                     f"in {jit['cache_dir']}")
     return rep.to_dict()
 
 

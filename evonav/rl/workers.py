@@ -190,6 +190,9 @@ def _child_main(task: TrainTask, result_file: str, limits: Any, torch_threads: i
                                      **_result_meta(task))
             res.failure["detail"] = traceback.format_exc()[-4000:]
         res.extra["process_limits"] = conf
+        from evonav.rl.jitcache import skipped_saves
+
+        res.extra["jit_cache_skipped"] = skipped_saves()  # compiled in memory, file not written
     res.extra["worker_wall_s"] = round(time.perf_counter() - t0, 3)
     res.extra["worker_cpu_s"] = round(time.process_time() - c0, 3)
     res.extra["worker_pid"] = os.getpid()
@@ -202,10 +205,16 @@ def _child_main(task: TrainTask, result_file: str, limits: Any, torch_threads: i
 
 
 def _warm_simulator(task: TrainTask) -> None:
-    """Run the simulator's numba functions once before confinement (JIT-compiled or loaded
-    from the cache, which a confined process could not write), with the builtin reward."""
+    """Import every simulator module with numba kernels and run the vec env once before
+    confinement (JIT-compiled or loaded from the cache, which a confined process could not
+    write), with the builtin reward. Kernels this misses (rare branches, other type
+    specialisations) compile in memory inside the worker: its cache saves are best-effort
+    (:mod:`evonav.rl.jitcache`)."""
     try:
         import numpy as np
+
+        import evonav.sim.orca, evonav.sim.policies, evonav.sim.rewards  # noqa: E401,F401
+        import evonav.sim.scenarios, evonav.sim.world  # noqa: E401,F401
 
         from evonav.rl.train import resolve_sim_config
         from evonav.sim.env import CrowdNavVecEnv
