@@ -187,3 +187,45 @@ def test_with_setting_plumbs_one_setting() -> None:
     from evonav.search.stage3 import config_from_params
 
     assert config_from_params(q).sim["setting"] == "no_random"  # trainings and evaluations follow
+
+
+@pytest.mark.parametrize("failure, retried", [
+    ({"kind": "crash", "message": "training worker killed by signal SIGKILL"}, True),
+    ({"kind": "internal", "message": "PermissionError: [Errno 13] Permission denied"}, True),
+    ({"kind": "timeout", "message": "training ran past its 300 s wall-clock limit",
+      "limit": "training_wall_clock"}, True),
+    ({"kind": "exception", "message": "ZeroDivisionError: division by zero"}, False),
+    ({"kind": "wrong_type", "message": "returned a str"}, False),
+    ({"kind": "non_finite", "message": "returned nan"}, False),
+    ({"kind": "memory", "message": "the training ran out of its memory allowance"}, False),
+    ({"kind": "timeout", "message": "a single reward call ran past its limit"}, False),
+])
+def test_cached_failures_retry_only_when_the_infrastructure_failed(monkeypatch, tmp_path: Path,
+                                                                  failure, retried) -> None:
+    """A cached failure of the machinery (crash, internal, the training's wall clock) trains
+    again on the next call; one the candidate caused stays cached (trainings are faked)."""
+    import evonav.rl.workers as workers
+    from evonav.rl.train import TrainResult
+
+    calls: list[list[str]] = []
+
+    def fake_run(tasks, **kw):
+        assert kw["retry_failed"] is workers.infrastructure_failure
+        calls.append([t.task_id for t in tasks])
+        out = {}
+        for t in tasks:
+            out[t.task_id] = TrainResult.failed(failure["kind"], failure["message"],
+                                                reward="cand", reward_kind="candidate")
+            out[t.task_id].failure.update(failure)
+        return out
+
+    monkeypatch.setattr(workers, "run_trainings", fake_run)
+    (tmp_path / "r.py").write_text("def compute_reward(inst, traj):\n    return 0.0\n")
+    cand = Method("cand", "Cand", f"file:{tmp_path}/r.py", "crowdnav_laptop")
+    cfg = tiny_cfg(tmp_path, seeds=(1000,))
+    first = run_protocol(cfg, [cand], ["random"], tmp_path / "out")
+    assert not first["ok"].any() and calls == [[plan(cfg, [cand], ["random"])[0].task_id]]
+    logs: list[str] = []
+    run_protocol(cfg, [cand], ["random"], tmp_path / "out2", log=logs.append)
+    assert calls[1] == (calls[0] if retried else []), calls
+    assert f"final_eval: 1 runs, {0 if retried else 1} cached" in logs, logs

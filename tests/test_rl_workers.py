@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from evonav.rl.workers import TrainTask, load_checkpoint, ray_available, run_trainings
+from evonav.rl.workers import (TrainTask, infrastructure_failure, load_checkpoint, ray_available,
+                               run_trainings, save_checkpoint)
 from tests.rl_fakes import fake_env_factory
 
 ALGO = {"preset": "a2c_proxy", "num_envs": 2}
@@ -45,6 +46,11 @@ def test_pool_returns_per_task_results_and_resumes(tmp_path) -> None:
     assert all(r.extra.get("from_checkpoint") for r in again.values())
     assert again["ok_a"].env_steps == ok.env_steps
     assert time.perf_counter() - t1 < first / 4
+
+    # with the protocol's rule, the stored crash and wall-clock timeout are retried, the rest kept
+    retry = {t.task_id: load_checkpoint(tmp_path / "ckpt", t, retry_failed=infrastructure_failure)
+             is None for t in tasks}
+    assert retry == {"ok_a": False, "fails": False, "crash": True, "hang": True}, retry
 
     # a changed task does not reuse the old checkpoint
     changed = _task("ok_a", "crowdnav", tmp_path, steps=100)
@@ -119,3 +125,20 @@ def test_limits_hold_in_real_env_workers(tmp_path) -> None:
     assert "process_limits" in out["good"].extra
     assert (tmp_path / "good" / "model.zip").is_file()
     assert not out["hog"].ok and out["hog"].failure["kind"] == "memory", out["hog"].failure
+
+
+def test_checkpointed_failures_rerun_when_retry_failed_says_so(tmp_path) -> None:
+    """run_trainings(retry_failed=...) trains a stored infrastructure failure again (here a stored
+    "internal" one, overwritten by the new success) and reuses a stored candidate failure."""
+    from evonav.rl.train import TrainResult
+
+    infra, cand = _task("infra", "crowdnav", tmp_path), _task("cand", "crowdnav", tmp_path)
+    save_checkpoint(tmp_path / "ckpt", infra, TrainResult.failed("internal", "PermissionError"))
+    save_checkpoint(tmp_path / "ckpt", cand, TrainResult.failed("exception", "ZeroDivisionError"))
+    assert load_checkpoint(tmp_path / "ckpt", infra) is not None  # default: reused as before
+    out = run_trainings([infra, cand], max_workers=1, checkpoint_dir=tmp_path / "ckpt",
+                        env_factory=fake_env_factory, timeout_s=60,
+                        retry_failed=infrastructure_failure)
+    assert out["infra"].ok and not out["infra"].extra.get("from_checkpoint")
+    assert out["cand"].extra.get("from_checkpoint") and out["cand"].failure["kind"] == "exception"
+    assert load_checkpoint(tmp_path / "ckpt", infra).ok

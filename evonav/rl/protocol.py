@@ -23,6 +23,17 @@ digest means an edit to the simulator, RL or reward code retrains everything (co
 A training that fails (e.g. a reward that crashes) keeps its row with ``ok = False`` and the
 worst metric tuple (:func:`evonav.rl.evaluate.failed_metrics`), so failures count against the
 method rather than vanish from its mean.
+
+Which failures are cached: those the *candidate* caused are kept like successes, since
+retraining would fail the same way (its code raised, did not load, returned a wrong type, NaN
+or a huge value, ran one reward call past its budget, or the training ran out of its memory
+allowance -- the limits are part of the key). Failures of the *infrastructure* are not: a run
+whose cached failure :func:`evonav.rl.workers.infrastructure_failure` flags (kind ``"crash"``:
+the worker died or left no readable result; ``"internal"``: the worker failed with a builtin
+reward or its confinement was refused; ``"timeout"`` of the whole training's wall clock, which
+machine load decides and ``timeout_s`` is not in the key) is trained and evaluated again on the
+next call, both its ``eval.json`` and its training checkpoint being ignored. A run that fails
+that way every time costs one retraining per call, never a loop.
 """
 
 from __future__ import annotations
@@ -199,7 +210,7 @@ def _sim(cfg: ProtocolConfig, setting: str, human_num: int | None = None) -> dic
 
 
 def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None]) -> dict[str, Any]:
-    from evonav.rl.workers import TrainTask, run_trainings
+    from evonav.rl.workers import TrainTask, infrastructure_failure, run_trainings
 
     tasks = [TrainTask(task_id=r.task_id, reward={**r.reward, "limits": dict(cfg.limits) or None},
                        algo=cfg.algo, policy=r.method.policy,
@@ -213,6 +224,7 @@ def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None])
                          checkpoint_dir=Path(cfg.cache_dir) / "checkpoints",
                          limits=dict(cfg.limits) or None, timeout_s=cfg.timeout_s,
                          torch_threads=cfg.torch_threads,
+                         retry_failed=infrastructure_failure,
                          on_result=lambda t, res: log(f"  trained {t.task_id}: ok={res.ok} "
                                                       f"{res.wall_s:.0f} s"))
 
@@ -261,6 +273,10 @@ def _num(v: Any) -> float | None:
 
 
 def _cached(run: Run) -> dict[str, Any] | None:
+    """The stored record of ``run``; None when absent, corrupt, of another key, or a failure of
+    the infrastructure (retried, see the module docstring)."""
+    from evonav.rl.workers import infrastructure_failure
+
     p = run.folder / "eval" / "eval.json"
     if not p.is_file():
         return None
@@ -268,7 +284,11 @@ def _cached(run: Run) -> dict[str, Any] | None:
         d = json.loads(p.read_text())
     except ValueError:
         return None
-    return d if d.get("key") == run.key else None
+    if not isinstance(d, dict) or d.get("key") != run.key:
+        return None
+    if not d.get("ok") and infrastructure_failure(d.get("failure")):
+        return None
+    return d
 
 
 def run_protocol(cfg: ProtocolConfig, methods: Sequence[Method], settings: Sequence[str],

@@ -14,7 +14,8 @@ refused confinement).
 Checkpoints: every finished task (success or failure) is written to
 ``checkpoint_dir/<task_id>.json`` together with a fingerprint of the task. Re-running the same
 task list with the same ``checkpoint_dir`` skips every task whose checkpoint matches, so a stage
-that was killed resumes where it stopped.
+that was killed resumes where it stopped; ``retry_failed`` (e.g. :func:`infrastructure_failure`)
+reruns stored failures that were not the candidate's doing.
 
 Ray: ``backend="ray"`` needs the optional ``ray`` package (``pip install evonav[ray]``). Usage
 stats are switched off (``RAY_USAGE_STATS_ENABLED=0``) before ``ray`` is imported; ``address``
@@ -126,14 +127,45 @@ def _result_meta(task: TrainTask) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------ checkpoints
 
+#: Failure kinds of the machinery, not of the reward: the worker died or its result was unreadable
+#: ("crash"), or the worker itself failed with a builtin reward / its confinement was refused
+#: ("internal"). Together with the training's wall-clock "timeout" (machine load decides it, and
+#: ``timeout_s`` is no part of a task's fingerprint) they are worth retrying, see
+#: :func:`infrastructure_failure`.
+INFRA_KINDS = ("crash", "internal")
+
+#: ``failure["limit"]`` of a training killed at its wall-clock limit (``timeout_s``).
+WALL_CLOCK_LIMIT = "training_wall_clock"
+
+
+def infrastructure_failure(failure: Mapping[str, Any] | None) -> bool:
+    """Whether a failed training's ``failure`` dict says the infrastructure failed (retry it),
+    rather than the candidate (deterministic: its code raised, returned a wrong type or NaN, ran
+    one reward call past its budget, or the training ran out of its memory allowance, which
+    the task's limits fix). True for :data:`INFRA_KINDS` and for the wall-clock ``"timeout"``
+    of the whole training; False for None and every other kind."""
+    if not failure:
+        return False
+    kind = failure.get("kind")
+    if kind in INFRA_KINDS:
+        return True
+    return kind == "timeout" and (failure.get("limit") == WALL_CLOCK_LIMIT
+                                  or str(failure.get("message", "")).startswith(
+                                      "training ran past its"))  # records before the marker
+
+
 
 def checkpoint_path(checkpoint_dir: str | os.PathLike, task: TrainTask) -> Path:
     return Path(checkpoint_dir) / f"{task.task_id}.json"
 
 
-def load_checkpoint(checkpoint_dir: str | os.PathLike, task: TrainTask) -> TrainResult | None:
+def load_checkpoint(checkpoint_dir: str | os.PathLike, task: TrainTask, *,
+                    retry_failed: Callable[[Mapping[str, Any]], bool] | None = None
+                    ) -> TrainResult | None:
     """The stored result of ``task`` if its checkpoint exists and matches the task, else None.
-    A corrupt checkpoint file is ignored (the task runs again and overwrites it)."""
+    A corrupt checkpoint file is ignored (the task runs again and overwrites it), and so is a
+    stored failure for which ``retry_failed(failure)`` is true (e.g.
+    :func:`infrastructure_failure`)."""
     p = checkpoint_path(checkpoint_dir, task)
     if not p.is_file():
         return None
@@ -141,9 +173,12 @@ def load_checkpoint(checkpoint_dir: str | os.PathLike, task: TrainTask) -> Train
         d = json.loads(p.read_text())
         if d.get("fingerprint") != task.fingerprint():
             return None
-        return TrainResult.from_dict(d["result"])
+        res = TrainResult.from_dict(d["result"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
+    if not res.ok and retry_failed is not None and retry_failed(res.failure or {}):
+        return None
+    return res
 
 
 def save_checkpoint(checkpoint_dir: str | os.PathLike, task: TrainTask, result: TrainResult) -> Path:
@@ -274,6 +309,7 @@ def run_trainings(
     ray_address: str | None = None,
     ray_num_cpus: float = 1.0,
     ray_num_gpus: float | None = None,
+    retry_failed: Callable[[Mapping[str, Any]], bool] | None = None,
 ) -> dict[str, TrainResult]:
     """Run ``tasks`` in parallel; return ``{task_id: TrainResult}`` in task order.
 
@@ -294,6 +330,9 @@ def run_trainings(
     :param ray_address: Ray cluster address (None: start a local instance).
     :param ray_num_cpus, ray_num_gpus: per-task resource request; ``ray_num_gpus=None`` asks for
         one GPU when CUDA is present on the driver, else none.
+    :param retry_failed: a checkpointed failure for which ``retry_failed(failure)`` is true runs
+        again (None: every checkpoint is reused; the protocol passes
+        :func:`infrastructure_failure`).
     """
     tasks = list(tasks)
     ids = [t.task_id for t in tasks]
@@ -310,7 +349,8 @@ def run_trainings(
     results: dict[str, TrainResult] = {}
     todo: list[TrainTask] = []
     for t in tasks:
-        cached = load_checkpoint(checkpoint_dir, t) if checkpoint_dir is not None else None
+        cached = (load_checkpoint(checkpoint_dir, t, retry_failed=retry_failed)
+                  if checkpoint_dir is not None else None)
         if cached is not None:
             cached.extra["from_checkpoint"] = True
             results[t.task_id] = cached
@@ -447,6 +487,7 @@ def _collect(r: _Running, timed_out: bool, timeout_s: float | None) -> TrainResu
     if timed_out:
         res = TrainResult.failed("timeout", f"training ran past its {timeout_s} s wall-clock limit",
                                  **_result_meta(r.task))
+        res.failure["limit"] = WALL_CLOCK_LIMIT
     elif r.result_file.is_file() and r.result_file.stat().st_size > MAX_RESULT_BYTES:
         res = TrainResult.failed("crash", f"the worker's result file is larger than "
                                  f"{MAX_RESULT_BYTES} bytes", **_result_meta(r.task))
@@ -536,5 +577,6 @@ def _ray_entry(task: TrainTask, limits: Any, torch_threads: int | None,
 
 __all__ = [
     "TrainTask", "run_trainings", "run_isolated", "load_checkpoint", "save_checkpoint",
+    "infrastructure_failure", "INFRA_KINDS",
     "checkpoint_path", "ray_available",
 ]
