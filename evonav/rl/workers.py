@@ -246,10 +246,12 @@ def _warm_simulator(task: TrainTask) -> None:
     specialisations) compile in memory inside the worker: its cache saves are best-effort
     (:mod:`evonav.rl.jitcache`)."""
     try:
+        import importlib
+
         import numpy as np
 
-        import evonav.sim.orca, evonav.sim.policies, evonav.sim.rewards  # noqa: E401,F401
-        import evonav.sim.scenarios, evonav.sim.world  # noqa: E401,F401
+        for mod in ("orca", "policies", "rewards", "scenarios", "world"):  # every @njit module
+            importlib.import_module(f"evonav.sim.{mod}")
 
         from evonav.rl.train import resolve_sim_config
         from evonav.sim.env import CrowdNavVecEnv
