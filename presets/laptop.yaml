@@ -1,4 +1,4 @@
-# evonav parameters, grouped by stage. This file is the "laptop" preset (the default params.yaml; full pipeline <= 60 min on 2 cores).
+# evonav parameters, grouped by stage. This file is the "laptop" preset (the default params.yaml; a 2-core CPU machine; measured stage times in README "Run time").
 # Switch preset with:  evonav preset smoke|laptop|paper   (copies presets/<name>.yaml over params.yaml)
 preset: laptop
 seed: 0
