@@ -22,6 +22,8 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from evonav.report.figures import markdown_table, save_figure
+
 #: Ablation rows in the paper's order: key -> label (the labels of Table 2).
 ROWS: dict[str, str] = {"crowdnav": "CrowdNav++", "stage1": "EvoNav (Stage I)",
                         "stage1_2": "EvoNav (Stage I+II)", "full": "EvoNav (Full)"}
@@ -103,10 +105,7 @@ def to_markdown(wide: pd.DataFrame, human_num: int) -> str:
     head = (f"Stage ablation at H = {human_num}: ours (mean ± std over fresh training seeds, "
             f"held-out test manifest; SR CR TR in %) and, in brackets, the paper's Table 2 "
             f"(tab:ablation; the paper gives it for one setting, placed beside w/ random).\n\n")
-    cols = list(wide.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in wide.itertuples(index=False)]
-    return head + "\n".join(lines) + "\n"
+    return head + markdown_table(wide) + "\n"
 
 
 def to_latex(long: pd.DataFrame, human_num: int) -> str:
@@ -161,12 +160,7 @@ def plot_bars(long: pd.DataFrame, path: str | Path) -> Path:
             if j == 0:
                 ax.legend(fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    fig.savefig(path.with_suffix(".pdf"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def headline(long: pd.DataFrame) -> dict[str, Any]:

@@ -14,6 +14,24 @@ import numpy as np  # noqa: E402
 OUTCOME_COLOURS = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
 
 
+def save_figure(fig, path: str | Path, dpi: int = 130) -> Path:
+    """Write ``fig`` to ``path`` (PNG) and beside it as PDF, creating folders; closes ``fig``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    fig.savefig(path.with_suffix(".pdf"))
+    plt.close(fig)
+    return path
+
+
+def markdown_table(table: Any) -> str:
+    """A DataFrame as a GitHub Markdown table (header, rule, one line per row; values ``str()``)."""
+    cols = list(table.columns)
+    lines = ["| " + " | ".join(str(c) for c in cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in table.itertuples(index=False)]
+    return "\n".join(lines)
+
+
 def _save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,8 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from evonav.report.figures import markdown_table, save_figure
+
 PAIR_COLUMNS = ("kind", "pair", "candidate", "x", "y", "x_what", "y_what", "x_source",
                 "y_source")
 STAT_COLUMNS = ("kind", "pair", "statistic", "value", "lo", "hi", "n", "chance",
@@ -142,10 +144,7 @@ def stats_wide(stats: pd.DataFrame) -> pd.DataFrame:
 
 
 def to_markdown(wide: pd.DataFrame, intro: str) -> str:
-    cols = list(wide.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in wide.itertuples(index=False)]
-    return intro.rstrip() + "\n\n" + "\n".join(lines) + "\n"
+    return intro.rstrip() + "\n\n" + markdown_table(wide) + "\n"
 
 
 def to_latex(stats: pd.DataFrame, top_k: int = 3) -> str:
@@ -216,12 +215,7 @@ def plot_distributions(pairs: pd.DataFrame, path: str | Path, title: str = "") -
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    fig.savefig(path.with_suffix(".pdf"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def headline(stats: pd.DataFrame) -> dict[str, Any]:

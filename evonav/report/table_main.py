@@ -23,6 +23,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from evonav.report.figures import markdown_table, save_figure
+
 METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
 #: Shown in percent (our tables store SR CR TR as fractions).
 PERCENT = ("SR", "CR", "TR")
@@ -152,10 +154,7 @@ def to_markdown(wide: pd.DataFrame, human_num: int) -> str:
     head = (f"Main table at H = {human_num}: ours (mean ± std over training seeds; SF/ORCA one "
             f"deterministic evaluation) and, in brackets, the paper's Table 1. SR CR TR ITR in %, "
             f"NT in s, PL SD in m.\n\n")
-    cols = list(wide.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in wide.itertuples(index=False)]
-    return head + "\n".join(lines) + "\n"
+    return head + markdown_table(wide) + "\n"
 
 
 def to_latex(long: pd.DataFrame, human_num: int) -> str:
@@ -234,12 +233,7 @@ def plot_bars(per_h: pd.DataFrame, path: str | Path) -> Path:
             if j == 0:
                 ax.legend(fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    fig.savefig(path.with_suffix(".pdf"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def headline(long: pd.DataFrame) -> dict[str, Any]:
