@@ -22,7 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
-from evonav.report.figures import markdown_table, save_figure
+from evonav.report.figures import markdown_table, mean_std, save_figure
 
 #: Ablation rows in the paper's order: key -> label (the labels of Table 2).
 ROWS: dict[str, str] = {"crowdnav": "CrowdNav++", "stage1": "EvoNav (Stage I)",
@@ -80,20 +80,14 @@ def build_long(tidy: pd.DataFrame, paper: pd.DataFrame, human_num: int, settings
     return pd.DataFrame(out, columns=list(LONG_COLUMNS))
 
 
-def _fmt(v: float, sd: float, digits: int = 2, pm: str = "±") -> str:
-    if not math.isfinite(v):
-        return "–"
-    return f"{v:.{digits}f}" + (f" {pm} {sd:.{digits}f}" if math.isfinite(sd) else "")
-
-
 def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     """Display table: one row per setting x ablation row; each metric ``ours ± std (paper p)``."""
     out = []
     for (setting, label), g in long.groupby(["setting", "label"], sort=False):
         row: dict[str, Any] = {"setting": setting, "method": label}
         for _, r in g.iterrows():
-            ours = "missing" if r["status"] == "missing" else _fmt(r["ours"], r["ours_std"])
-            row[r["metric"]] = f"{ours} ({_fmt(r['paper'], r['paper_std'])})"
+            ours = "missing" if r["status"] == "missing" else mean_std(r["ours"], r["ours_std"])
+            row[r["metric"]] = f"{ours} ({mean_std(r['paper'], r['paper_std'])})"
         row["seeds"] = int(g["n_seeds"].iloc[0])
         row["note"] = g["reason"].iloc[0] or (f"{int(g['n_failed'].iloc[0])} failed trainings"
                                               if int(g["n_failed"].iloc[0]) else "")
@@ -118,8 +112,8 @@ def to_latex(long: pd.DataFrame, human_num: int) -> str:
         for label, g in gs.groupby("label", sort=False):
             r = g.set_index("metric")
             ours = ["--" if r.loc[m, "status"] == "missing" else
-                    _fmt(r.loc[m, "ours"], r.loc[m, "ours_std"], pm=r"$\pm$") for m in METRICS]
-            paper = [_fmt(r.loc[m, "paper"], r.loc[m, "paper_std"], pm=r"$\pm$") for m in METRICS]
+                    mean_std(r.loc[m, "ours"], r.loc[m, "ours_std"], pm=r"$\pm$") for m in METRICS]
+            paper = [mean_std(r.loc[m, "paper"], r.loc[m, "paper_std"], pm=r"$\pm$") for m in METRICS]
             lines.append(f"{label} & " + " & ".join(ours) + r" \\")
             lines.append(r"\textcolor{gray}{paper} & " + " & ".join(
                 rf"\textcolor{{gray}}{{{p}}}" for p in paper) + r" \\")

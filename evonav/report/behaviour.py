@@ -24,6 +24,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from evonav.report.figures import markdown_table
+
 #: Steps of human trails drawn in a panel (the robot's whole path is always drawn): 4 s.
 HUMAN_TRAIL = 16
 #: Columns of the scan table (one row per scanned seed x policy).
@@ -175,9 +177,7 @@ def to_markdown(table: pd.DataFrame, metrics: Mapping[str, Any], missing: Mappin
     w = wide(table)
     lines = [head, ""]
     if len(w):
-        cols = list(w.columns)
-        lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-        lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in w.itertuples(index=False)]
+        lines += markdown_table(w).split("\n")
     else:
         lines.append("No scenario chosen (empty scan).")
     lines += ["", "Scan of the held-out scenarios:", "",

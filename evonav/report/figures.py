@@ -1,7 +1,9 @@
-"""Figures of the paper, as PNG (and PDF) files made with matplotlib (no browser, no CDN)."""
+"""Figures of the paper, as PNG (and PDF) files made with matplotlib (no browser, no CDN), and the
+small text formatters the report tables share (:func:`markdown_table`, :func:`mean_std`)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -30,6 +32,14 @@ def markdown_table(table: Any) -> str:
     lines = ["| " + " | ".join(str(c) for c in cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in table.itertuples(index=False)]
     return "\n".join(lines)
+
+
+def mean_std(v: float, sd: float, digits: int = 2, pm: str = "±") -> str:
+    """``"v ± sd"`` with ``digits`` decimals (``pm`` the sign, e.g. LaTeX's ``$\\pm$``); a
+    non-finite ``sd`` is left out and a non-finite ``v`` gives ``"–"``."""
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:.{digits}f}" + (f" {pm} {sd:.{digits}f}" if math.isfinite(sd) else "")
 
 
 def _save(fig, path: str | Path) -> Path:

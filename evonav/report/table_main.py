@@ -23,7 +23,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from evonav.report.figures import markdown_table, save_figure
+from evonav.report.figures import markdown_table, mean_std, save_figure
 
 METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
 #: Shown in percent (our tables store SR CR TR as fractions).
@@ -126,13 +126,6 @@ def build_long(cells: Mapping[tuple[str, str], Mapping[str, Any]], paper: pd.Dat
     return pd.DataFrame(rows, columns=list(LONG_COLUMNS))
 
 
-def _fmt(v: float, sd: float, digits: int) -> str:
-    if not math.isfinite(v):
-        return "–"
-    s = f"{v:.{digits}f}"
-    return s + (f" ± {sd:.{digits}f}" if math.isfinite(sd) else "")
-
-
 def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     """Display table: one row per setting x method, each metric ``ours ± std (paper p)``."""
     out = []
@@ -140,8 +133,8 @@ def wide_text(long: pd.DataFrame) -> pd.DataFrame:
         row = {"setting": SETTING_TITLES.get(setting, setting), "method": method}
         for _, r in g.iterrows():
             d = 2
-            ours = "missing" if r["status"] == "missing" else _fmt(r["ours"], r["ours_std"], d)
-            paper = _fmt(r["paper"], r["paper_std"], d)
+            ours = "missing" if r["status"] == "missing" else mean_std(r["ours"], r["ours_std"], d)
+            paper = mean_std(r["paper"], r["paper_std"], d)
             row[r["metric"]] = f"{ours} ({paper})"
         n = g["n_seeds"].iloc[0]
         row["seeds"] = ("" if g["status"].iloc[0] == "missing" else
@@ -168,9 +161,9 @@ def to_latex(long: pd.DataFrame, human_num: int) -> str:
         for method in ROWS:
             r = g[g["method"] == method].set_index("metric")
             ours = ["--" if r.loc[m, "status"] == "missing" else
-                    _fmt(r.loc[m, "ours"], r.loc[m, "ours_std"], 2).replace("±", r"$\pm$")
+                    mean_std(r.loc[m, "ours"], r.loc[m, "ours_std"], 2).replace("±", r"$\pm$")
                     for m in METRICS]
-            paper = [_fmt(r.loc[m, "paper"], r.loc[m, "paper_std"], 2).replace("±", r"$\pm$")
+            paper = [mean_std(r.loc[m, "paper"], r.loc[m, "paper_std"], 2).replace("±", r"$\pm$")
                      for m in METRICS]
             lines.append(f"& {method} & " + " & ".join(ours) + r" \\")
             lines.append(r"& \textcolor{gray}{paper} & " + " & ".join(
