@@ -27,6 +27,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from evonav.rl.curve import episode_outcome, outcome_rates
+
 #: The name of the component-returning function in a component-logging candidate.
 TERMS_FUNC = "compute_reward_terms"
 #: At most this many components are logged per candidate.
@@ -174,7 +176,8 @@ class ComponentCallback(_callback_base()):  # type: ignore[misc]
 
     Rows: ``{"env_steps", "episodes", "SR", "ep_len", <component>: mean per-step value,
     "total"}``; ``SR`` / ``ep_len`` are the success rate and mean length (steps) of the episodes
-    that ended in the window (NaN if none)."""
+    that ended in the window (NaN if none); outcomes are read and tallied as for the learning
+    curve (:func:`evonav.rl.curve.episode_outcome`, :func:`~evonav.rl.curve.outcome_rates`)."""
 
     def __init__(self, log: ComponentLog, total_steps: int, windows: int = WINDOWS) -> None:
         super().__init__()
@@ -182,14 +185,14 @@ class ComponentCallback(_callback_base()):  # type: ignore[misc]
         self.interval = max(1, int(total_steps) // max(1, int(windows)))
         self._next = self.interval
         self.rows: list[dict[str, float]] = []
-        self._ends: list[bool] = []
+        self._outs: list[str] = []
         self._lens: list[float] = []
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", ()):
             ep = info.get("episode")
             if ep is not None:
-                self._ends.append(str(info.get("outcome", "")).lower() in ("success", "reachgoal"))
+                self._outs.append(episode_outcome(info))
                 self._lens.append(float(ep.get("l", float("nan"))))
         if self.num_timesteps >= self._next:
             self.flush()
@@ -199,14 +202,13 @@ class ComponentCallback(_callback_base()):  # type: ignore[misc]
 
     def flush(self) -> None:
         row: dict[str, float] = {"env_steps": float(self.num_timesteps),
-                                 "episodes": float(len(self._ends)),
-                                 "SR": (sum(self._ends) / len(self._ends)) if self._ends
-                                 else float("nan"),
+                                 "episodes": float(len(self._outs)),
+                                 "SR": outcome_rates(self._outs)["SR"],
                                  "ep_len": float(np.mean(self._lens)) if self._lens
                                  else float("nan")}
         row.update(self.comp_log.take_window())
         self.rows.append(row)
-        self._ends, self._lens = [], []
+        self._outs, self._lens = [], []
 
     def _on_training_end(self) -> None:
         if self.comp_log.steps:

@@ -2,9 +2,9 @@
 
 The simulator's kernels are ``@njit(cache=True)``: numba keeps each compiled specialisation in
 memory and also saves it next to the source (``evonav/sim/__pycache__/*.nbi|*.nbc``). A
-confined training worker (:func:`evonav.rl.train._confine`: Landlock writes only beneath its run
-and scratch folders, possibly another uid) may still *load* those files, but numba's save of a
-kernel (or a new type specialisation) first compiled inside the worker raises
+confined training worker (:func:`evonav.rl.confinement.confine_training`: Landlock writes only
+beneath its run and scratch folders, possibly another uid) may still *load* those files, but
+numba's save of a kernel (or a new type specialisation) first compiled inside the worker raises
 ``PermissionError`` -- numba swallows such errors only on Windows -- and would fail the training.
 
 :func:`readonly_jit_cache` (called right after confinement) makes every cache save tolerant of

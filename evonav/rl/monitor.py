@@ -58,7 +58,7 @@ def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, ever
     from stable_baselines3.common.callbacks import BaseCallback
 
     from evonav.rl.evaluate import SB3RobotPolicy, evaluate_model
-    from evonav.rl.train import _outcome
+    from evonav.rl.curve import episode_outcome
 
     class EvalCurveCallback(BaseCallback):
         def __init__(self) -> None:
@@ -73,7 +73,7 @@ def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, ever
         def _on_step(self) -> bool:
             for info in self.locals.get("infos", ()):
                 if info.get("episode") is not None:
-                    self._outs.append(_outcome(info))
+                    self._outs.append(episode_outcome(info))
             return True
 
         def _on_rollout_start(self) -> None:

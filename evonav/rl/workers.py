@@ -200,14 +200,16 @@ def _child_main(task: TrainTask, result_file: str, limits: Any, torch_threads: i
     t0, c0 = time.perf_counter(), time.process_time()
     conf: dict[str, Any] | None = None
     try:
-        from evonav.rl.train import _confine, resolve_device
+        from evonav.rl.confinement import confine_training
+        from evonav.rl.model import resolve_device
 
         device = resolve_device(str(task.train_kwargs().get("device", "cpu")))
         if env_factory is None:
             _warm_simulator(task)
         rdir = os.path.dirname(result_file)
         os.environ["TMPDIR"] = rdir  # scratch of third-party code lands in a writable folder
-        conf = _confine(limits, outdir=task.outdir, write_dirs=[rdir], device=device, uid=uid)
+        conf = confine_training(limits, outdir=task.outdir, write_dirs=[rdir], device=device,
+                                uid=uid)
     except BaseException as e:  # noqa: BLE001 - strict mode refusal or a broken system
         res = TrainResult.failed("internal", f"confinement failed: {type(e).__name__}: {e}",
                                  **_result_meta(task))
@@ -253,7 +255,7 @@ def _warm_simulator(task: TrainTask) -> None:
         for mod in ("orca", "policies", "rewards", "scenarios", "world"):  # every @njit module
             importlib.import_module(f"evonav.sim.{mod}")
 
-        from evonav.rl.train import resolve_sim_config
+        from evonav.rl.envs import resolve_sim_config
         from evonav.sim.env import CrowdNavVecEnv
 
         env = CrowdNavVecEnv(1, resolve_sim_config(task.sim), reward="crowdnav", seed=0)
@@ -320,9 +322,9 @@ def run_trainings(
     :param max_workers: concurrent trainings (process backend).
     :param checkpoint_dir: where finished results are stored / reused (None: no checkpoints).
     :param limits: reward-sandbox limits (``SandboxLimits`` or dict; None = the defaults). Every
-        worker process confines itself (:func:`evonav.rl.train._confine`: the OS layers of
-        :mod:`evonav.rewards.confine`, its slot's uid when started as root) before anything of
-        the task runs, so the candidate's module body already runs confined.
+        worker process confines itself (:func:`evonav.rl.confinement.confine_training`: the OS
+        layers of :mod:`evonav.rewards.confine`, its slot's uid when started as root) before
+        anything of the task runs, so the candidate's module body already runs confined.
     :param torch_threads: ``torch.set_num_threads`` in each worker.
     :param env_factory: picklable (module-level) env factory for ``train_candidate``.
     :param timeout_s: wall-clock limit per training; past it the worker is killed and the task
