@@ -70,3 +70,34 @@ def test_training_logs_components_every_tenth(tmp_path):
     # without the components field nothing is logged and the spec dict is unchanged
     plain = RewardSpec(kind="candidate", name="p", source=TERMS)
     assert "components" not in plain.to_dict()
+
+
+def test_component_and_curve_callbacks_tally_outcomes_alike():
+    """One outcome reading and tally (``rl.curve``) for the learning curve and the component log:
+    both give the same SR on a hand-built info list, including outcome spellings and keys the
+    component log used to miss (``reach_goal``, ``event``)."""
+    from evonav.rl.components import ComponentCallback
+    from evonav.rl.curve import curve_callback, episode_outcome, outcome_rates
+
+    ep = {"r": 1.0, "l": 10.0}
+    infos = [{"episode": ep, "outcome": "success"}, {"episode": ep, "outcome": "Collision"},
+             {"episode": ep, "outcome": "timeout"}, {"episode": ep, "outcome": "ReachGoal"},
+             {"episode": ep, "outcome": "reach_goal"}, {"episode": ep, "event": "goal"},
+             {"episode": ep, "outcome": ""}, {"outcome": "success"},  # no episode: not counted
+             {"episode": ep, "status": "collision_human"}]
+    assert [episode_outcome(i) for i in infos] == [
+        "success", "collision", "timeout", "success", "success", "success", "", "success",
+        "collision"]
+    curve = curve_callback(n_rows=1, total=10_000)
+    comp = ComponentCallback(ComponentLog(), total_steps=10_000)
+    for cb in (curve, comp):
+        cb.locals, cb.num_timesteps = {"infos": infos}, 8
+        cb._on_step()
+        cb.flush()
+    c, k = curve.rows[-1], comp.rows[-1]
+    assert c["episodes"] == k["episodes"] == 8.0
+    assert c["SR"] == k["SR"] == 4 / 8
+    assert (c["CR"], c["TR"]) == (2 / 8, 1 / 8)
+    assert {n: c[n] for n in ("SR", "CR", "TR")} == outcome_rates(
+        [episode_outcome(i) for i in infos if "episode" in i])
+    assert all(math.isnan(v) for v in outcome_rates([]).values())

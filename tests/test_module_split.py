@@ -1,0 +1,59 @@
+"""The modules split out of ``rl.train`` and ``rewards.sandbox`` keep every old import path:
+each name re-exported from its old module is the very object of its new home."""
+
+from __future__ import annotations
+
+import importlib
+
+import pytest
+
+MOVED = {
+    "evonav.rl.train": {
+        "evonav.rl.reward_spec": ["RewardSpec", "as_reward_spec", "build_reward",
+                                  "candidate_error_types", ("_limits_obj", "limits_obj")],
+        "evonav.rl.algo": ["AlgoConfig", "ALGO_PRESETS", "get_algo_config"],
+        "evonav.rl.envs": ["EnvFactory", "default_env_factory", "ACTION_BOUND",
+                           "finite_action_space", "resolve_sim_config", "training_env_seed",
+                           "training_sim_config", "wrap_learner_env"],
+        "evonav.rl.model": ["build_model", "load_model", "resolve_device"],
+        "evonav.rl.curve": ["CURVE_COLUMNS", "write_curve_csv", ("_outcome", "episode_outcome"),
+                            ("_curve_callback", "curve_callback"), "outcome_rates"],
+        "evonav.rl.result": ["TrainResult", ("_set_failure", "set_failure")],
+        "evonav.rl.confinement": ["TRAIN_FSIZE_MB", "TRAIN_BASE_MB",
+                                  ("_confine", "confine_training")],
+    },
+    "evonav.rewards.sandbox": {
+        "evonav.rewards.sandbox_limits": ["SandboxLimits", "apply_process_limits", "LimitReport"],
+        "evonav.rewards.pool": ["EvalResult", "SandboxPool", "smoke_test", "_as_batch"],
+        "evonav.rewards.guarded": ["GuardedReward", "HARD_CALL_GRACE_S"],
+        "evonav.rewards.worker_proc": [("_WorkerProc", "WorkerProc"), ("_Dead", "WorkerDead"),
+                                       ("_Deadline", "WorkerDeadline"),
+                                       ("_signal_name", "signal_name"), "_BOOT", "_PKG_ROOT"],
+    },
+}
+CASES = [(old, new, n if isinstance(n, tuple) else (n, n))
+         for old, homes in MOVED.items() for new, names in homes.items() for n in names]
+
+
+@pytest.mark.parametrize("old,new,names", CASES, ids=[f"{o}.{n[0]}" for o, _, n in CASES])
+def test_old_import_path_is_the_new_object(old: str, new: str, names: tuple[str, str]) -> None:
+    old_name, new_name = names
+    assert getattr(importlib.import_module(old), old_name) is getattr(
+        importlib.import_module(new), new_name)
+
+
+@pytest.mark.parametrize("old", sorted(MOVED))
+def test_public_names_still_importable(old: str) -> None:
+    mod = importlib.import_module(old)
+    for name in mod.__all__:
+        assert hasattr(mod, name), name
+
+
+def test_worker_boot_points_at_the_project_root() -> None:
+    """The sandbox worker's boot line still adds the package root (worker_proc moved, same dir)."""
+    from pathlib import Path
+
+    from evonav.rewards import sandbox, worker_proc
+
+    assert Path(worker_proc._PKG_ROOT, "evonav", "rewards", "_worker.py").is_file()
+    assert sandbox._PKG_ROOT == worker_proc._PKG_ROOT
