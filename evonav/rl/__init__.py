@@ -1,6 +1,7 @@
 """RL for Stages II and III: policies (:mod:`.policies`), training with a candidate or built-in
-reward (:mod:`.train`), evaluation of trained policies (:mod:`.evaluate`) and parallel execution
-(:mod:`.workers`).
+reward (:mod:`.train`, whose parts are :mod:`.reward_spec`, :mod:`.algo`, :mod:`.envs`,
+:mod:`.model`, :mod:`.curve`, :mod:`.result` and :mod:`.confinement`), evaluation of trained
+policies (:mod:`.evaluate`) and parallel execution (:mod:`.workers`).
 
 Names are imported lazily (``from evonav.rl import train_candidate`` works) so that
 ``import evonav.rl`` stays cheap and does not import torch.
