@@ -11,6 +11,7 @@ sim:                      # evonav.sim.SimConfig overrides on top of each settin
 eval:                     # evaluation of classical and trained policies on the fixed test manifest
   episodes: 4
   human_num: 20
+  batch_size: 128         # env slots stepped together in every trained-policy evaluation (speed and memory only: results do not depend on it)
 
 baselines_classical:      # the SF and ORCA rows of the main table
   settings: [random, no_random]

@@ -50,6 +50,19 @@ def test_evaluation_is_deterministic(trained, pol) -> None:
     assert set(s1.columns) >= {"SR", "CR", "TR", "NT", "PL", "ITR", "SD"}
 
 
+def test_direct_forward_matches_predict_for_a2c(trained) -> None:
+    """The A2C proxy (no history, no recurrence) takes the direct mean-action path; its episodes
+    equal the ``predict`` path's on every slot (16 slots, so that path runs 16-row batches)."""
+    path = trained["proxy_a2c"].model_path
+    seeds = list(range(300_000, 300_016))
+    fast = load_policy(path, "proxy_a2c")
+    ref = SB3RobotPolicy(load_policy(path, "proxy_a2c").model, "proxy_a2c", direct=False)
+    assert fast.direct and not ref.direct
+    e1, _ = evaluate_model(fast, seeds, SIM, horizon_steps=40)
+    e2, _ = evaluate_model(ref, seeds, SIM, horizon_steps=40, batch_size=16)
+    pd.testing.assert_frame_equal(e1, e2, check_exact=True)
+
+
 def test_recurrent_state_resets_between_episodes(trained) -> None:
     """Sequential episodes in one slot give the same result as fresh policies per episode."""
     path = trained["crowdnav_laptop_gru"].model_path

@@ -14,14 +14,38 @@ the policy saw in training is kept).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 
 from evonav.rl.policies import HISTORY_KEY, ROBOT_FEATURES, PolicyConfig, get_policy_config
+
+#: Default env slots stepped together by :func:`evaluate_model` (params ``eval.batch_size``):
+#: all 100 episodes of a laptop evaluation at one H in one batch.
+DEFAULT_BATCH_SIZE = 128
+
+
+@contextlib.contextmanager
+def torch_threads_set(n: int | None) -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(n)`` and restore the previous count after
+    (None: leave the thread count alone)."""
+    if n is None:
+        yield
+        return
+    import torch
+
+    if int(n) < 1:
+        raise ValueError(f"torch_threads must be >= 1 or None, got {n}")
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class SB3RobotPolicy:
@@ -31,17 +55,30 @@ class SB3RobotPolicy:
     :param policy_cfg: the policy config it was trained with (decides history / recurrence).
     :param deterministic: use the distribution's mode (True for evaluation).
     :param name: policy label written into the records.
+    :param direct: with a deterministic feed-forward policy (recurrence "none" / "framestack",
+        diagonal Gaussian, no squashing), compute the mean action with a direct no-grad forward of
+        the policy (:meth:`mean_action`) on the *active* env slots only, instead of SB3's
+        ``predict`` on every slot. Same operations on the same rows, so the same actions (see
+        :meth:`mean_action`); recurrent policies always use ``predict``. False: always
+        ``predict`` on every slot (the reference path).
 
     ``reset(world, env_ids)`` marks those slots as starting a new episode; ``act(world)`` returns
-    ``(B, 2)`` actions (m/s) for all slots (inactive slots' actions are ignored by the world).
+    ``(B, 2)`` actions (m/s) for all slots (inactive slots get 0; the world ignores them).
     """
 
+    #: Rows of a direct forward are padded to at least this many: torch's CPU GEMM (MKL) gives a
+    #: row slightly different results when the batch has fewer than 16 rows (gemv for 1 row,
+    #: another kernel below 16 for the 2-wide action head), never above; padding keeps every
+    #: row's action independent of how many other slots are still running.
+    MIN_ROWS = 16
+
     def __init__(self, model: Any, policy_cfg: PolicyConfig | str | Mapping[str, Any], *,
-                 deterministic: bool = True, name: str = "") -> None:
+                 deterministic: bool = True, name: str = "", direct: bool = True) -> None:
         self.model = model
         self.cfg = get_policy_config(policy_cfg)
         self.deterministic = bool(deterministic)
         self.name = name or self.cfg.name
+        self.direct = bool(direct) and self.deterministic and _has_mean_action(model, self.cfg)
         self._n = 0
         self._start = np.zeros(0, bool)
         self._state: Any = None
@@ -59,26 +96,74 @@ class SB3RobotPolicy:
         self._ensure(int(world.num_envs))
         self._start[np.asarray(env_ids, dtype=np.int64)] = True
 
-    def observe(self, obs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Add the policy's extra inputs (robot history) to a raw observation batch."""
+    def observe(self, obs: Mapping[str, np.ndarray],
+                rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Add the policy's extra inputs (robot history) to a raw observation batch.
+
+        :param obs: observation batch of ``n`` rows.
+        :param rows: the env slots of those rows (None: all slots, ``n == num_envs``); only
+            their histories advance (a slot's history restarts at its episode's first frame).
+        """
         out = dict(obs)
         if self._hist is not None:
             n = obs["robot_node"].shape[0]
             frame = np.concatenate([obs["temporal_edges"].reshape(n, -1),
                                     obs["robot_node"].reshape(n, -1)], axis=1)
-            self._hist[:, :-1] = self._hist[:, 1:]
-            self._hist[:, -1] = frame
-            s = np.flatnonzero(self._start)
-            self._hist[s] = frame[s][:, None, :]
-            out[HISTORY_KEY] = self._hist.reshape(n, -1).copy()
+            if rows is None:
+                self._hist[:, :-1] = self._hist[:, 1:]
+                self._hist[:, -1] = frame
+                s = np.flatnonzero(self._start)
+                self._hist[s] = frame[s][:, None, :]
+                out[HISTORY_KEY] = self._hist.reshape(n, -1).copy()
+            else:
+                h = self._hist[rows]
+                h[:, :-1] = h[:, 1:].copy()
+                h[:, -1] = frame
+                s = np.flatnonzero(self._start[rows])
+                h[s] = frame[s][:, None, :]
+                self._hist[rows] = h
+                out[HISTORY_KEY] = h.reshape(n, -1)
         return out
+
+    def mean_action(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Deterministic actions ``(n, 2)`` float32 of a feed-forward policy for ``n`` observation
+        rows (already :meth:`observe`-d), without SB3's ``predict`` wrapper.
+
+        The operations of ``ActorCriticPolicy.predict(obs, deterministic=True)``: the same
+        ``extract_features`` (``preprocess_obs`` + the actor's extractor), ``mlp_extractor
+        .forward_actor``, ``action_net`` (the Gaussian's mean, which is its mode) and the clip to
+        the action space; what is left out is the per-call bookkeeping (eval-mode walk over all
+        modules, deep copy of the observation, distribution object). Rows are padded to
+        :attr:`MIN_ROWS` (copies of the first row), see there.
+        """
+        import torch as th
+        from stable_baselines3.common.policies import BasePolicy
+
+        p = self.model.policy
+        if p.training:
+            p.set_training_mode(False)
+        n = obs["robot_node"].shape[0]
+        pad = self.MIN_ROWS - n
+        with th.no_grad():
+            t = {}
+            for k, v in obs.items():
+                x = th.as_tensor(np.asarray(v), device=p.device)
+                if pad > 0:
+                    x = th.cat([x, x[:1].expand(pad, *x.shape[1:])], 0)
+                t[k] = x
+            feats = BasePolicy.extract_features(p, t, p.pi_features_extractor)
+            mean = p.action_net(p.mlp_extractor.forward_actor(feats))
+        act = mean.cpu().numpy()[:n].reshape((-1, *p.action_space.shape))
+        return np.clip(act, p.action_space.low, p.action_space.high)
 
     def act_obs(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """Actions ``(n, 2)`` for a raw observation batch of ``n`` envs."""
         n = obs["robot_node"].shape[0]
         self._ensure(n)
         o = self.observe(obs)
-        if self.cfg.recurrence in ("gru", "srnn"):
+        if self.direct:
+            act = self.mean_action(o)
+        elif self.cfg.recurrence in ("gru", "srnn"):
             act, self._state = self.model.predict(o, state=self._state,
                                                   episode_start=self._start.astype(np.float32),
                                                   deterministic=self.deterministic)
@@ -88,7 +173,47 @@ class SB3RobotPolicy:
         return np.asarray(act, dtype=np.float64).reshape(n, 2)
 
     def act(self, world: Any) -> np.ndarray:
-        return self.act_obs(world.observe())
+        if not self.direct:
+            return self.act_obs(world.observe())
+        b = int(world.num_envs)
+        self._ensure(b)
+        out = np.zeros((b, 2))
+        ids = np.flatnonzero(world.active)
+        if ids.size:
+            o = self.observe(world.observe(ids), rows=ids)
+            out[ids] = self.mean_action(o)
+            self._start[ids] = False
+        return out
+
+
+def _has_mean_action(model: Any, cfg: PolicyConfig) -> bool:
+    """Whether :meth:`SB3RobotPolicy.mean_action` computes exactly what ``model.predict(...,
+    deterministic=True)`` does: a feed-forward SB3 ``ActorCriticPolicy`` whose prediction
+    methods are SB3's own, with a diagonal Gaussian, an unsquashed Box action space and a Dict
+    observation."""
+    if model is None or cfg.recurrence not in ("none", "framestack"):
+        return False
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+
+    p = getattr(model, "policy", None)
+    if not isinstance(p, ActorCriticPolicy):
+        return False
+    cls = type(p)
+    same = all(getattr(cls, m) is getattr(base, m) for m, base in (
+        ("predict", BasePolicy), ("_predict", ActorCriticPolicy),
+        ("get_distribution", ActorCriticPolicy), ("extract_features", ActorCriticPolicy),
+        ("_get_action_dist_from_latent", ActorCriticPolicy)))
+    return (same and type(p.action_dist) is DiagGaussianDistribution and not p.squash_output
+            and isinstance(p.action_space, spaces.Box) and isinstance(p.observation_space, spaces.Dict)
+            and getattr(type(model), "predict", None) is _base_predict())
+
+
+def _base_predict() -> Any:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    return BaseAlgorithm.predict
 
 
 def load_policy(model_path: str | os.PathLike, policy_cfg: PolicyConfig | str | Mapping[str, Any],
@@ -104,9 +229,10 @@ def load_policy(model_path: str | os.PathLike, policy_cfg: PolicyConfig | str | 
 
 def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: Any = None, *,
                    human_nums: Sequence[int] | None = None, policy_name: str | None = None,
-                   batch_size: int = 16, horizon_steps: int | None = None,
+                   batch_size: int = DEFAULT_BATCH_SIZE, horizon_steps: int | None = None,
                    crowdnav_compat: bool = False, keep_records: bool = False,
-                   extra_columns: Mapping[str, Any] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+                   extra_columns: Mapping[str, Any] | None = None,
+                   torch_threads: int | None = 1) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Evaluate ``policy`` on ``seeds``; return ``(episodes, summary)``.
 
     :param policy: the wrapped model (:class:`SB3RobotPolicy` or :func:`load_policy`).
@@ -115,12 +241,20 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
         by the runner.
     :param human_nums: evaluate once per human count H (None: the config's own).
     :param policy_name: ``policy`` column value (default the policy's name).
-    :param batch_size: envs stepped together (does not change results).
+    :param batch_size: envs stepped together (speed and memory only, never results: each
+        episode depends on its seed alone, and the direct forward of
+        :class:`SB3RobotPolicy` pads its rows so that torch gives every row the same numbers
+        whatever the batch; ``tests/test_rl_evaluate_fast.py``). Memory of the episode
+        histories: ~0.8 MB per slot at 20 humans.
     :param horizon_steps: cut episodes at this many steps (Stage II's T_short): the episode times
         out at ``horizon_steps * dt`` (``time_limit`` is set accordingly).
     :param crowdnav_compat: CrowdNav++'s PL / NT conventions (see :mod:`evonav.sim.metrics`).
     :param keep_records: also keep the EpisodeRecords (attached as ``episodes.attrs["records"]``).
     :param extra_columns: constant columns added to every episode row (e.g. ``train_seed``).
+    :param torch_threads: torch CPU threads during the evaluation (restored after; None = leave
+        as is). One thread: the batches are small, and a second thread on a loaded machine
+        makes every forward many times slower (measured: 5-11 ms instead of 0.3-0.6 ms per
+        env-step, ``benchmarks/eval_speed.py``); the results do not change.
     :return: per-episode table (one row per episode and H) and its summary by setting/policy/H.
     """
     from evonav.rl.train import resolve_sim_config
@@ -138,12 +272,13 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
         raise ValueError(f"human counts {bad} outside 1..max_human_num={cfg.max_human_num}")
     frames, records = [], []
     name = policy_name or policy.name
-    for h in hs:
-        c = cfg if h == cfg.human_num else cfg.replace(human_num=h)
-        ev = evaluate_episodes(policy, seeds, c, policy_name=name, batch_size=batch_size,
-                               crowdnav_compat=crowdnav_compat, keep_records=keep_records)
-        frames.append(ev.episodes)
-        records.extend(ev.records)
+    with torch_threads_set(torch_threads):
+        for h in hs:
+            c = cfg if h == cfg.human_num else cfg.replace(human_num=h)
+            ev = evaluate_episodes(policy, seeds, c, policy_name=name, batch_size=batch_size,
+                                   crowdnav_compat=crowdnav_compat, keep_records=keep_records)
+            frames.append(ev.episodes)
+            records.extend(ev.records)
     episodes = pd.concat(frames, ignore_index=True)
     for k, v in (extra_columns or {}).items():
         episodes[k] = v
@@ -189,4 +324,5 @@ def failed_metrics(time_limit: float = 50.0) -> dict[str, float]:
             "ITR": 100.0, "SD": 0.0, "failed": 1.0}
 
 
-__all__ = ["SB3RobotPolicy", "load_policy", "evaluate_model", "seed_mean_std", "failed_metrics"]
+__all__ = ["SB3RobotPolicy", "load_policy", "evaluate_model", "seed_mean_std", "failed_metrics",
+           "torch_threads_set", "DEFAULT_BATCH_SIZE"]

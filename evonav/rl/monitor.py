@@ -51,7 +51,7 @@ class _SpeedProbe:
 
 
 def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, every: int, *,
-                       batch_size: int = 16, verbose: bool = False) -> Any:
+                       batch_size: int = 128, verbose: bool = False) -> Any:
     """An SB3 callback evaluating the current policy (deterministic) on ``seeds`` with the
     simulator config ``sim_cfg`` at the first update boundary after every ``every`` env-steps
     (and at the start and the end of training)."""

@@ -103,7 +103,9 @@ class ProtocolConfig:
     searches used); train_steps / algo / train_human_num: the training recipe (K env-steps,
     algorithm preset or dict, crowd size in training); human_nums: evaluated H; episodes: E
     seeds of the ``test`` manifest; sim: SimConfig overrides (the setting is added per row);
-    workers / timeout_s / limits / torch_threads: how trainings run; device: torch device of the
+    workers / timeout_s / limits / torch_threads: how trainings run (torch_threads also in the
+    evaluations); eval_batch_size: env slots stepped together in an evaluation (speed only, not
+    part of the cache key); device: torch device of the
     trainings and evaluations ("cpu" | "cuda" | "auto"; not part of the cache key); cache_dir:
     the run cache; preset: params preset name (recorded in every row).
     """
@@ -120,6 +122,7 @@ class ProtocolConfig:
     timeout_s: float | None = None
     limits: Mapping[str, Any] = field(default_factory=dict)
     torch_threads: int = 1
+    eval_batch_size: int = 128
     device: str = "cpu"
     cache_dir: str = "runs/final_eval"
     preset: str = "?"
@@ -247,6 +250,8 @@ def _evaluate(cfg: ProtocolConfig, run: Run, res: Any) -> dict[str, Any]:
         sim = SimConfig.from_dict(_sim(cfg, run.setting))
         episodes, _ = evaluate_model(pol, make_manifest("test", cfg.episodes), sim,
                                      human_nums=list(cfg.human_nums),
+                                     batch_size=cfg.eval_batch_size,
+                                     torch_threads=cfg.torch_threads,
                                      extra_columns={"train_seed": run.seed,
                                                     "method": run.method.key})
         episodes.to_csv(ev / "episodes.csv", index=False)
@@ -391,7 +396,8 @@ def search_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
 def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
     """``final_eval`` group on top of the recipe group it names (``recipe: stage3``): null
     entries take the recipe's ``train_steps``, ``algo``, ``human_num`` (training crowd),
-    ``human_nums``, ``timeout_s`` and ``device``; ``episodes`` null = ``eval.episodes``; the
+    ``human_nums``, ``timeout_s`` and ``device``; ``episodes`` null = ``eval.episodes``,
+    the evaluation batch is ``eval.batch_size``; the
     sandbox limits are the top-level ``sandbox`` group under ``final_eval.sandbox``."""
     fe = dict(params["final_eval"])
     rec = dict(params[fe.get("recipe", "stage3")])
@@ -411,6 +417,7 @@ def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
         sim=dict(params.get("sim") or {}), search_seeds=search_seeds(params),
         workers=int(fe.get("workers", 2)), timeout_s=pick("timeout_s"),
         limits={**(params.get("sandbox") or {}), **(fe.get("sandbox") or {})},
+        eval_batch_size=int(ev.get("batch_size") or 128),
         device=str(pick("device", default="cpu")), cache_dir=str(fe.get("cache_dir", "runs/final_eval")),
         preset=str(params.get("preset", "?")))
 

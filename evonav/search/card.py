@@ -89,7 +89,8 @@ def bank_rollouts(tcfg: rd.TrainingConfig, model_path: str, n: int, folder: Path
     sim = resolve_sim_config(tcfg.sim_dict())
     pol = load_policy(model_path, tcfg.policy, name="card")
     ep, _ = evaluate_model(pol, make_manifest("stage3", n, start=50_000).seeds, sim,
-                           human_nums=[tcfg.human_num], keep_records=True)
+                           human_nums=[tcfg.human_num], keep_records=True,
+                           batch_size=tcfg.eval_batch_size)
     recs = list(ep.attrs["records"])
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "rollouts.pkl", "wb") as f:

@@ -63,7 +63,8 @@ class RefineConfig:
     when CUDA is present, one GPU); revert_z: a lineage reverts to its best version when the
     latest is worse by more than revert_z standard errors (:mod:`evonav.search.lineage`);
     device: torch device of trainings and evaluation ("cpu" | "cuda" | "auto"; not part of
-    the fingerprint).
+    the fingerprint); eval_batch_size: env slots stepped together in an evaluation (params
+    ``eval.batch_size``; speed only, not part of the fingerprint).
     """
 
     stage: str = "stage2"
@@ -86,6 +87,7 @@ class RefineConfig:
     ray_num_cpus: float = 1.0
     revert_z: float = 1.0
     device: str = "cpu"
+    eval_batch_size: int = 128
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or self.train_steps < 1 or self.eval_episodes < 1:
@@ -98,7 +100,7 @@ class RefineConfig:
     def fingerprint(self) -> dict[str, Any]:
         """The settings that decide results (where trainings run does not)."""
         d = asdict(self)
-        for k in ("workers", "backend", "ray_address", "ray_num_cpus", "device"):
+        for k in ("workers", "backend", "ray_address", "ray_num_cpus", "device", "eval_batch_size"):
             d.pop(k)
         return json.loads(json.dumps(d, default=repr))
 
@@ -125,6 +127,7 @@ def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, polic
                         backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
                         revert_z=float(s.get("revert_z", 1.0)),
                         device=str(s.get("device", "cpu")),
+                        eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
                         seed=int(params.get("seed", 0)))
 
 

@@ -74,6 +74,7 @@ def default_evaluate(cfg: RefineConfig, ind: Individual, runs: Sequence[Any], fo
         pol = load_policy(r.model_path, cfg.policy, name=ind.id, device=resolve_device(cfg.device))
         ep, _ = evaluate_model(pol, seeds, sim, human_nums=list(cfg.human_nums),
                                horizon_steps=cfg.horizon_steps,
+                               batch_size=cfg.eval_batch_size, torch_threads=cfg.torch_threads,
                                extra_columns={"train_seed": r.seed, "candidate": ind.id})
         frames.append(ep)
     episodes = pd.concat(frames, ignore_index=True)

@@ -48,7 +48,9 @@ class TrainingConfig:
     stage: "eureka" / "card" (ids, accounting); setting: simulator setting; train_steps: env-steps
     per training; algo / policy: presets; human_num: training crowd size; train_seeds: one
     training per seed (statistics = mean over seeds); sim: SimConfig overrides; workers:
-    parallel trainings; timeout_s: per training; limits: sandbox limits; seed: root seed.
+    parallel trainings; timeout_s: per training; limits: sandbox limits; seed: root seed;
+    eval_batch_size: env slots stepped together in an evaluation (params ``eval.batch_size``;
+    speed only, not part of the fingerprint).
     """
 
     stage: str = "eureka"
@@ -65,10 +67,11 @@ class TrainingConfig:
     seed: int = 0
     backend: str = "process"
     ray_address: str | None = None
+    eval_batch_size: int = 128
 
     def fingerprint(self) -> dict[str, Any]:
         d = asdict(self)
-        for k in ("workers", "backend", "ray_address"):
+        for k in ("workers", "backend", "ray_address", "eval_batch_size"):
             d.pop(k)
         return json.loads(json.dumps(d, default=repr))
 
@@ -88,7 +91,8 @@ def training_config(params: Mapping[str, Any], stage: str, setting: str) -> Trai
                           sim=dict(params.get("sim") or {}), workers=int(r["workers"] or 2),
                           timeout_s=r["timeout_s"], limits=dict(g.get("sandbox") or {}),
                           seed=int(params.get("seed", 0)), backend=r["backend"] or "process",
-                          ray_address=r["ray_address"])
+                          ray_address=r["ray_address"],
+                          eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128))
 
 
 # ----------------------------------------------------------------------------- candidates

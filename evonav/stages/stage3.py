@@ -40,7 +40,8 @@ def untrained_summary(cfg: RefineConfig, folder: Path) -> dict[str, Any]:
     model = build_model(algo, pol, env, seed=int(cfg.train_seeds[0]))
     seeds = make_manifest(cfg.stage, cfg.eval_episodes).seeds
     _, summary = evaluate_model(SB3RobotPolicy(model, pol, name="untrained"), seeds, sim,
-                                human_nums=[cfg.human_nums[0]])
+                                human_nums=[cfg.human_nums[0]], batch_size=cfg.eval_batch_size,
+                                torch_threads=cfg.torch_threads)
     env.close()
     folder.mkdir(parents=True, exist_ok=True)
     summary.to_csv(folder / "untrained_summary.csv", index=False)
