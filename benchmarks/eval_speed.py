@@ -11,7 +11,11 @@ Paths (rows):
   with its default thread count (the stage process never set it: 2 threads on this machine);
 * ``old-1t``: the same with one torch thread (separates the thread effect from the rest);
 * ``new``: the default path now: one torch thread, the direct no-grad mean-action forward on the
-  active slots only, all episodes in one batch (``eval.batch_size`` = 128).
+  active slots only, all episodes in one batch (``eval.batch_size`` = 128), and the test phase's
+  ground-truth futures advanced by one ORCA step per step where that is exact
+  (``World.advance_truth``) instead of K steps recomputed;
+* ``new-recompute``: ``new`` with the futures recomputed every step (``old`` does that too):
+  separates the simulator's share from the policy side's.
 
 Every path's per-episode table is compared with the ``old-1t`` one (``identical`` column: exact
 equality of every column). Times are wall seconds of ``evaluate_model`` after a warm-up (numba
@@ -40,7 +44,7 @@ def main() -> None:
     ap.add_argument("--setting", default="random")
     ap.add_argument("--train-human-num", type=int, default=5,
                     help="SimConfig.human_num of the base config (H is overridden per row)")
-    ap.add_argument("--paths", default="old,old-1t,new")
+    ap.add_argument("--paths", default="old,old-1t,new-recompute,new")
     args = ap.parse_args()
 
     import torch
@@ -48,6 +52,7 @@ def main() -> None:
     from evonav.rl.evaluate import DEFAULT_BATCH_SIZE, SB3RobotPolicy, evaluate_model, load_policy
     from evonav.rl.train import resolve_sim_config
     from evonav.sim.manifest import make_manifest
+    from evonav.sim.world import World
 
     hs = [int(h) for h in args.hs.split(",")]
     sim = resolve_sim_config({"setting": args.setting, "human_num": args.train_human_num,
@@ -56,9 +61,11 @@ def main() -> None:
     model = load_policy(args.model, args.policy).model
     default_threads = torch.get_num_threads()
     paths = {
-        "old": dict(direct=False, batch_size=16, torch_threads=None),
-        "old-1t": dict(direct=False, batch_size=16, torch_threads=1),
-        "new": dict(direct=True, batch_size=DEFAULT_BATCH_SIZE, torch_threads=1),
+        "old": dict(direct=False, batch_size=16, torch_threads=None, advance=False),
+        "old-1t": dict(direct=False, batch_size=16, torch_threads=1, advance=False),
+        "new-recompute": dict(direct=True, batch_size=DEFAULT_BATCH_SIZE, torch_threads=1,
+                              advance=False),
+        "new": dict(direct=True, batch_size=DEFAULT_BATCH_SIZE, torch_threads=1, advance=True),
     }
     chosen = [p for p in args.paths.split(",")]
     # warm-up: numba kernels and torch at both H
@@ -69,15 +76,18 @@ def main() -> None:
         for name in chosen:
             cfg = paths[name]
             pol = SB3RobotPolicy(model, args.policy, name="trained", direct=cfg["direct"])
+            World.advance_truth = cfg["advance"]
             t = time.perf_counter()
             ep, _ = evaluate_model(pol, seeds, sim, human_nums=[h], batch_size=cfg["batch_size"],
                                    torch_threads=cfg["torch_threads"])
             wall = time.perf_counter() - t
+            World.advance_truth = True
             tables[(name, h)] = ep
             steps = int(ep["steps"].sum())
             rows.append({"H": h, "path": name,
                          "threads": cfg["torch_threads"] or default_threads,
                          "batch": cfg["batch_size"], "direct": cfg["direct"],
+                         "advance": cfg["advance"],
                          "episodes": len(ep), "env_steps": steps, "wall_s": round(wall, 2),
                          "ms_per_step": round(1000 * wall / steps, 3)})
             print(f"  H={h} {name}: {wall:.2f} s", flush=True)

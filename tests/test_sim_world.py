@@ -130,6 +130,37 @@ def test_truth_rollout_is_the_future_and_cache_is_exact():
         np.testing.assert_allclose(truths[t].transpose(0, 2, 1, 3), hp[:, t + 1:t + 6], atol=1e-12)
 
 
+@pytest.mark.parametrize("setting,extra", [("random", {}), ("no_random", {}),
+                                           ("random", {"predictor": "truth"})])
+def test_advanced_truth_rollout_equals_recomputing_it(monkeypatch, setting, extra):
+    """Advancing the previous step's truth rollout by one ORCA step gives exactly the numbers of
+    a rollout from scratch, through goal changes, respawns and episode resets in a slot."""
+    from evonav.sim.rollout import run_episodes
+
+    cfg = SimConfig.preset(setting, human_num=12, compute_truth=True, **extra)
+    seeds = list(range(40, 52))
+    monkeypatch.setattr(World, "advance_truth", False)
+    ref = run_episodes("orca", seeds, cfg, batch_size=4)
+    import evonav.sim.world as world_mod
+
+    calls = []
+    inner = world_mod.orca_rollout_advance
+
+    def spy(*args):
+        calls.append(int(args[8].sum()))  # envs advanced this step
+        return inner(*args)
+
+    monkeypatch.setattr(world_mod, "orca_rollout_advance", spy)
+    monkeypatch.setattr(World, "advance_truth", True)
+    got = run_episodes("orca", seeds, cfg, batch_size=4)
+    assert sum(calls) > 0.5 * sum(r.num_steps for r in got)  # most steps were advanced
+    assert sum(r.info["num_respawns"] + r.info["num_goal_changes"] for r in got) > 0
+    for a, b in zip(ref, got):
+        for f in ("robot_pos", "human_pos", "human_vel", "truth_future", "pred", "rewards"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+        assert a.outcome == b.outcome
+
+
 def test_goal_changes_and_respawns_happen_and_keep_history_consistent():
     cfg = SimConfig(human_num=20)
     w = World(cfg, 2, record=True)

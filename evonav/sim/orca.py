@@ -308,12 +308,15 @@ def orca_step_batch(pos, vel, self_radius, seen_radius, max_speed, goal, neighbo
 
 @njit(cache=True)
 def orca_rollout_batch(pos, vel, self_radius, seen_radius, max_speed, goal, neighbor_dist,
-                       max_neighbors, time_horizon, dt, active, steps, out_pos, out_first_vel):
+                       max_neighbors, time_horizon, dt, active, steps, out_pos, out_first_vel,
+                       out_vel=None):
     """Roll the crowd forward ``steps`` ORCA steps (goals fixed, robot invisible).
 
     Args: as :func:`orca_step_batch`; ``steps`` = K.
     Outputs: ``out_pos`` (B, H, K, 2) positions 1..K steps ahead; ``out_first_vel`` (B, H, 2) the
-    velocities of the first step (equal to what :func:`orca_step_batch` returns for this state).
+    velocities of the first step (equal to what :func:`orca_step_batch` returns for this state);
+    ``out_vel`` (optional, (B, H, K, 2)) the velocities of every step (what
+    :func:`orca_rollout_advance` continues from).
     """
     b_n, h, _ = pos.shape
     p = pos.copy()
@@ -332,9 +335,64 @@ def orca_rollout_batch(pos, vel, self_radius, seen_radius, max_speed, goal, neig
                 p[b, i, 1] += nv[b, i, 1] * dt
                 out_pos[b, i, k, 0] = p[b, i, 0]
                 out_pos[b, i, k, 1] = p[b, i, 1]
+                if out_vel is not None:
+                    out_vel[b, i, k, 0] = nv[b, i, 0]
+                    out_vel[b, i, k, 1] = nv[b, i, 1]
                 if k == 0:
                     out_first_vel[b, i, 0] = nv[b, i, 0]
                     out_first_vel[b, i, 1] = nv[b, i, 1]
+
+
+@njit(cache=True)
+def orca_rollout_advance(self_radius, seen_radius, max_speed, goal, neighbor_dist, max_neighbors,
+                         time_horizon, dt, active, roll_pos, roll_vel, out_first_vel):
+    """Advance a rollout made one world step earlier by that step, in place.
+
+    For an env whose crowd has since moved exactly along the rollout's first step (the world
+    reused its first velocities, and nothing reset, respawned or changed a goal), the rollout
+    from the new state is the old one shifted by one step plus one new ORCA step from the old
+    last state: the same inputs give the same float results (humans never see the robot).
+
+    Args: as :func:`orca_step_batch` (no ``pos`` / ``vel``: the rollout holds them);
+        ``roll_pos`` / ``roll_vel`` (B, H, K, 2) the rollout's positions 1..K steps ahead and
+        the velocities that produced them (updated for the ``active`` envs);
+        ``out_first_vel`` (B, H, 2) receives the new first-step velocities.
+    Needs K >= 2 (with K = 1 nothing of the old rollout is kept: use
+    :func:`orca_rollout_batch`).
+    """
+    b_n, h, k_n, _ = roll_pos.shape
+    last_p = np.zeros((b_n, h, 2))
+    last_v = np.zeros((b_n, h, 2))
+    for b in range(b_n):
+        if not active[b]:
+            continue
+        for i in range(h):
+            for k in range(k_n - 1):
+                roll_pos[b, i, k, 0] = roll_pos[b, i, k + 1, 0]
+                roll_pos[b, i, k, 1] = roll_pos[b, i, k + 1, 1]
+                roll_vel[b, i, k, 0] = roll_vel[b, i, k + 1, 0]
+                roll_vel[b, i, k, 1] = roll_vel[b, i, k + 1, 1]
+            last_p[b, i, 0] = roll_pos[b, i, k_n - 2, 0]
+            last_p[b, i, 1] = roll_pos[b, i, k_n - 2, 1]
+            last_v[b, i, 0] = roll_vel[b, i, k_n - 2, 0]
+            last_v[b, i, 1] = roll_vel[b, i, k_n - 2, 1]
+    nv = np.zeros((b_n, h, 2))
+    orca_step_batch(last_p, last_v, self_radius, seen_radius, max_speed, goal, neighbor_dist,
+                    max_neighbors, time_horizon, dt, active, nv)
+    for b in range(b_n):
+        if not active[b]:
+            continue
+        for i in range(h):
+            p0 = last_p[b, i, 0]
+            p1 = last_p[b, i, 1]
+            p0 += nv[b, i, 0] * dt
+            p1 += nv[b, i, 1] * dt
+            roll_pos[b, i, k_n - 1, 0] = p0
+            roll_pos[b, i, k_n - 1, 1] = p1
+            roll_vel[b, i, k_n - 1, 0] = nv[b, i, 0]
+            roll_vel[b, i, k_n - 1, 1] = nv[b, i, 1]
+            out_first_vel[b, i, 0] = roll_vel[b, i, 0, 0]
+            out_first_vel[b, i, 1] = roll_vel[b, i, 0, 1]
 
 
 @njit(cache=True)

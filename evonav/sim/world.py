@@ -29,7 +29,7 @@ from numba import njit
 from evonav.rewards.interface import make_inst, make_traj
 
 from .config import SimConfig
-from .orca import orca_rollout_batch, orca_step_batch
+from .orca import orca_rollout_advance, orca_rollout_batch, orca_step_batch
 from .record import EpisodeRecord
 from .scenarios import EpisodeStream, goal_changes, initial_scene, sample_human
 
@@ -206,6 +206,10 @@ class World:
         seeds (B,); active (B,) envs that are stepped. ``policy_rng(i)`` (also ``policy_rngs[i]``) per-episode generator.
     """
 
+    #: Advance a truth rollout by one step where that gives the same numbers as recomputing it
+    #: (see :meth:`_truth_rollout`); False = recompute every step (reference, for benchmarks).
+    advance_truth: bool = True
+
     def __init__(self, config: SimConfig, num_envs: int, record: bool = False) -> None:
         if not isinstance(config, SimConfig):
             raise TypeError(f"config must be a SimConfig, got {type(config).__name__}")
@@ -241,6 +245,10 @@ class World:
         self.dmin = np.full(b, np.inf)
         self.pred = np.zeros((b, h, k, 2), f)
         self.truth = np.zeros((b, h, k, 2), f) if self.need_truth else None
+        # velocities of the truth rollout's steps, and which envs' rollout may be advanced by
+        # one step instead of recomputed (see _truth_rollout)
+        self._truth_vel = np.zeros((b, h, k, 2), f) if self.need_truth else None
+        self._truth_ok = np.zeros(b, bool)
         self._belief_vel = np.zeros((b, h, 2), f)
         self._next_vel = np.zeros((b, h, 2), f)
         self._next_valid = np.zeros(b, bool)
@@ -301,6 +309,7 @@ class World:
             self._pending[b] = True
             self._belief_vel[b] = 0.0
             self._next_valid[b] = False
+            self._truth_ok[b] = False
             self.t[b] = 0
             self.outcome[b] = RUNNING
             self.active[b] = True
@@ -389,6 +398,7 @@ class World:
         every = cfg.goal_change_every
         if cfg.random_goal_changing:
             for b in np.nonzero(act & (self.t % every == 0))[0].tolist():
+                self._truth_ok[b] = False
                 changed = goal_changes(self._rngs[b], cfg, self.robot_pos[b], self.robot_goal[b],
                                        self.human_pos[b], self.human_goal[b], self.human_radius[b],
                                        self.human_v_pref[b])
@@ -417,6 +427,7 @@ class World:
             self._seen_radius[b, :, i] = self._orca_radius[b, i]
         self._pending[b, i] = True
         self._any_pending = True
+        self._truth_ok[b] = False
         self.num_respawns[b] += 1
 
     def _post(self, mask: np.ndarray) -> None:
@@ -429,8 +440,7 @@ class World:
                        self.pred, self.num_visible)
         if self.need_truth:
             self._build_pending()
-            orca_rollout_batch(self.human_pos, self.human_vel, *self._orca_args(), mask, self.k,
-                               self.truth, self._next_vel)
+            self._truth_rollout(mask)
             self._next_valid[mask] = True
             if cfg.predictor == "truth":
                 self.pred[mask] = self.truth[mask]
@@ -447,6 +457,28 @@ class World:
             self.hist_pred[ids, tt] = self.pred[ids]
             if self.hist_truth is not None:
                 self.hist_truth[ids, tt] = self.truth[ids]
+
+    def _truth_rollout(self, mask: np.ndarray) -> None:
+        """The humans' true future (``truth``, K steps) and first-step velocities (``_next_vel``)
+        of the envs in ``mask``, from their current state.
+
+        An env whose crowd has moved exactly along its previous rollout's first step since that
+        rollout (the world's step reuses those velocities) and had no reset, respawn or goal
+        change in between gets the previous rollout advanced by one step
+        (:func:`evonav.sim.orca.orca_rollout_advance`: one ORCA step instead of K, the same
+        numbers); the others are rolled out from scratch. ``World.advance_truth = False``
+        recomputes every rollout from scratch (the reference)."""
+        adv = mask & self._truth_ok & self._next_valid
+        if not self.advance_truth or self.k < 2:
+            adv[:] = False
+        full = mask & ~adv
+        args = self._orca_args()
+        if adv.any():
+            orca_rollout_advance(*args, adv, self.truth, self._truth_vel, self._next_vel)
+        if full.any():
+            orca_rollout_batch(self.human_pos, self.human_vel, *args, full, self.k, self.truth,
+                               self._next_vel, self._truth_vel)
+        self._truth_ok[mask] = True
 
     def _terminate(self, act: np.ndarray) -> None:
         cfg = self.config
