@@ -10,6 +10,13 @@ robot-state history are reset at the start of every episode, per env slot.
 Other human counts: ``human_nums=(5, 10, 15, 20)`` evaluates the same seeds with
 ``SimConfig.human_num = H`` (``max_human_num`` stays the training value, so the observation shape
 the policy saw in training is kept).
+
+Speed (``benchmarks/eval_speed.py``; the results are bit-identical to SB3's ``predict`` on
+every slot, ``tests/test_rl_evaluate_fast.py``): the evaluation runs with one torch thread
+(``torch_threads``; a second thread on a loaded 2-core machine made it 15-40x slower), a
+feed-forward policy's mean action is a direct no-grad forward on the active env slots only
+(:meth:`SB3RobotPolicy.mean_action`), and all episodes of one H run in one batch
+(``eval.batch_size``, default 128).
 """
 
 from __future__ import annotations
@@ -144,7 +151,7 @@ class SB3RobotPolicy:
             p.set_training_mode(False)
         n = obs["robot_node"].shape[0]
         pad = self.MIN_ROWS - n
-        with th.no_grad():
+        with th.inference_mode():
             t = {}
             for k, v in obs.items():
                 x = th.as_tensor(np.asarray(v), device=p.device)

@@ -14,7 +14,8 @@ One step (:meth:`World.step`), for every active env:
 4. random goal changes (every ``goal_change_every`` steps), then end-goal respawns;
 5. termination on the new state, in CrowdNav++'s order: timeout, collision, success;
 6. visibility, closest surface distance, constant-velocity (or truth) predictions, optional truth
-   rollout; history rows t are written.
+   rollout (the previous step's rollout advanced by one ORCA step where that gives the same
+   numbers, see ``World._truth_rollout``); history rows t are written.
 The reward is not part of the world: :mod:`evonav.sim.rewards` evaluates it afterwards on the
 same (post-action) state.
 """
