@@ -16,7 +16,8 @@ every slot, ``tests/test_rl_evaluate_fast.py``): the evaluation runs with one to
 (``torch_threads``; a second thread on a loaded 2-core machine made it 15-40x slower), a
 feed-forward policy's mean action is a direct no-grad forward on the active env slots only
 (:meth:`SB3RobotPolicy.mean_action`), and all episodes of one H run in one batch
-(``eval.batch_size``, default 128).
+(``eval.batch_size``, default 128), every H of ``human_nums`` in lock step (one forward per
+step for all of them; :func:`evonav.sim.evaluate.evaluate_episode_groups`).
 """
 
 from __future__ import annotations
@@ -90,6 +91,13 @@ class SB3RobotPolicy:
         self._start = np.zeros(0, bool)
         self._state: Any = None
         self._hist: np.ndarray | None = None
+
+    @property
+    def acts_on_observations(self) -> bool:
+        """True on the direct path: :meth:`act` reads only ``num_envs``, ``active`` and
+        ``observe(ids)``, so several worlds can be batched together
+        (:class:`evonav.sim.rollout.WorldGroup`, every H of an evaluation in lock step)."""
+        return self.direct
 
     def _ensure(self, n: int) -> None:
         if n != self._n:
@@ -265,7 +273,7 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
     :return: per-episode table (one row per episode and H) and its summary by setting/policy/H.
     """
     from evonav.rl.train import resolve_sim_config
-    from evonav.sim.evaluate import evaluate_episodes
+    from evonav.sim.evaluate import evaluate_episode_groups, evaluate_episodes
     from evonav.sim.metrics import summarize
 
     cfg = resolve_sim_config(sim_cfg)
@@ -279,13 +287,17 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
         raise ValueError(f"human counts {bad} outside 1..max_human_num={cfg.max_human_num}")
     frames, records = [], []
     name = policy_name or policy.name
+    cfgs = [cfg if h == cfg.human_num else cfg.replace(human_num=h) for h in hs]
+    kw = dict(policy_name=name, batch_size=batch_size, crowdnav_compat=crowdnav_compat,
+              keep_records=keep_records)
     with torch_threads_set(torch_threads):
-        for h in hs:
-            c = cfg if h == cfg.human_num else cfg.replace(human_num=h)
-            ev = evaluate_episodes(policy, seeds, c, policy_name=name, batch_size=batch_size,
-                                   crowdnav_compat=crowdnav_compat, keep_records=keep_records)
-            frames.append(ev.episodes)
-            records.extend(ev.records)
+        if getattr(policy, "acts_on_observations", False) and len(cfgs) > 1:
+            evs = evaluate_episode_groups(policy, seeds, cfgs, **kw)   # every H in lock step
+        else:
+            evs = [evaluate_episodes(policy, seeds, c, **kw) for c in cfgs]
+    for ev in evs:
+        frames.append(ev.episodes)
+        records.extend(ev.records)
     episodes = pd.concat(frames, ignore_index=True)
     for k, v in (extra_columns or {}).items():
         episodes[k] = v

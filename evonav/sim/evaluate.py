@@ -83,6 +83,43 @@ def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_conf
     Returns:
         :class:`Evaluation` (episodes table, summary, optional records, config used).
     """
+    if run_episodes is None:
+        from evonav.sim.rollout import run_episodes
+
+    def rollout(chunk: list[int], cfgs: list[Any]) -> list[list[EpisodeRecord]]:
+        return [run_episodes(policy, chunk, cfgs[0], batch_size=batch_size, record=True)]
+
+    return _evaluate(policy, seeds, [sim_config], rollout, policy_name=policy_name,
+                     batch_size=batch_size, crowdnav_compat=crowdnav_compat,
+                     intrusion_dist=intrusion_dist, keep_records=keep_records,
+                     chunk_size=chunk_size, on_record=on_record)[0]
+
+
+def evaluate_episode_groups(policy: Any, seeds: SeedManifest | Sequence[int],
+                            sim_configs: Sequence[Any], **kwargs: Any) -> list[Evaluation]:
+    """:func:`evaluate_episodes` of the same seeds under several configs (e.g. crowd sizes),
+    played in lock step (:func:`evonav.sim.rollout.run_episode_groups`): one
+    :class:`Evaluation` per config, the same ones the separate calls give. With more than one
+    config ``policy`` must act on observations only (``acts_on_observations``); keyword
+    arguments as :func:`evaluate_episodes` (no ``run_episodes``)."""
+    from evonav.sim.rollout import run_episode_groups
+
+    bs = kwargs.get("batch_size", 16)
+
+    def rollout(chunk: list[int], cfgs: list[Any]) -> list[list[EpisodeRecord]]:
+        return run_episode_groups(policy, [(chunk, c) for c in cfgs], batch_size=bs)
+
+    return _evaluate(policy, seeds, list(sim_configs), rollout, **kwargs)
+
+
+def _evaluate(policy: Any, seeds: SeedManifest | Sequence[int], sim_configs: list[Any],
+              rollout: Callable[[list[int], list[Any]], list[list[EpisodeRecord]]], *,
+              policy_name: str | None = None, batch_size: int = 16,
+              crowdnav_compat: bool = False, intrusion_dist: float = INTRUSION_DIST,
+              keep_records: bool = False, chunk_size: int = 256,
+              on_record: Callable[[EpisodeRecord], None] | None = None) -> list[Evaluation]:
+    """The body of :func:`evaluate_episodes` for one or more configs (one rollout call per chunk
+    of seeds plays every config)."""
     if isinstance(seeds, SeedManifest):
         seed_list = list(seeds.seeds)
     else:
@@ -90,39 +127,44 @@ def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_conf
         check_distinct(seed_list)
     if not seed_list:
         raise ValueError("no seeds to evaluate")
+    if not sim_configs:
+        raise ValueError("no simulator configs to evaluate")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    if run_episodes is None:
-        from evonav.sim.rollout import run_episodes
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    cfg = eval_phase_config(sim_config)
-    next_starts = reset_starts(seed_list, cfg) if crowdnav_compat else None
-    kept: list[EpisodeRecord] = []
-    tables: list[pd.DataFrame] = []
+    cfgs = [eval_phase_config(c) for c in sim_configs]
+    next_starts = [reset_starts(seed_list, c) if crowdnav_compat else None for c in cfgs]
+    kept: list[list[EpisodeRecord]] = [[] for _ in cfgs]
+    tables: list[list[pd.DataFrame]] = [[] for _ in cfgs]
     for lo in range(0, len(seed_list), chunk_size):
         chunk = seed_list[lo:lo + chunk_size]
-        records = run_episodes(policy, chunk, cfg, batch_size=batch_size, record=True)
-        if len(records) != len(chunk):
-            raise RuntimeError(f"rollout returned {len(records)} episodes for {len(chunk)} seeds")
-        if [int(r.seed) for r in records] != chunk:
-            raise RuntimeError("rollout returned episodes out of seed order")
-        name = policy_name or records[0].policy or type(policy).__name__
-        for r in records:
-            if policy_name or not r.policy:
-                r.policy = name
-            if on_record is not None:
-                on_record(r)
-        tables.append(episodes_table(
-            records, intrusion_dist=intrusion_dist, crowdnav_compat=crowdnav_compat,
-            next_starts=None if next_starts is None else next_starts[lo:lo + chunk_size]))
-        if keep_records:
-            kept.extend(records)
-        del records
-    df = pd.concat(tables, ignore_index=True)
-    summary = summarize(df, crowdnav_compat=crowdnav_compat)
-    return Evaluation(episodes=df, summary=summary, records=kept,
-                      config=cfg)
+        per_cfg = rollout(chunk, cfgs)
+        for g, records in enumerate(per_cfg):
+            if len(records) != len(chunk):
+                raise RuntimeError(f"rollout returned {len(records)} episodes for {len(chunk)} "
+                                   "seeds")
+            if [int(r.seed) for r in records] != chunk:
+                raise RuntimeError("rollout returned episodes out of seed order")
+            name = policy_name or records[0].policy or type(policy).__name__
+            for r in records:
+                if policy_name or not r.policy:
+                    r.policy = name
+                if on_record is not None:
+                    on_record(r)
+            ns = next_starts[g]
+            tables[g].append(episodes_table(
+                records, intrusion_dist=intrusion_dist, crowdnav_compat=crowdnav_compat,
+                next_starts=None if ns is None else ns[lo:lo + chunk_size]))
+            if keep_records:
+                kept[g].extend(records)
+        del per_cfg
+    out = []
+    for g, cfg in enumerate(cfgs):
+        df = pd.concat(tables[g], ignore_index=True)
+        out.append(Evaluation(episodes=df, summary=summarize(df, crowdnav_compat=crowdnav_compat),
+                              records=kept[g], config=cfg))
+    return out
 
 
 def evaluate_policy(policy: Any, manifest_seeds: SeedManifest | Sequence[int], sim_config: Any,
