@@ -101,7 +101,8 @@ def evaluate_episode_groups(policy: Any, seeds: SeedManifest | Sequence[int],
     played in lock step (:func:`evonav.sim.rollout.run_episode_groups`): one
     :class:`Evaluation` per config, the same ones the separate calls give. With more than one
     config ``policy`` must act on observations only (``acts_on_observations``); keyword
-    arguments as :func:`evaluate_episodes` (no ``run_episodes``)."""
+    arguments as :func:`evaluate_episodes` (no ``run_episodes``). Memory: the records of one
+    chunk of seeds under every config are held at once (``chunk_size`` x configs episodes)."""
     from evonav.sim.rollout import run_episode_groups
 
     bs = kwargs.get("batch_size", 16)
