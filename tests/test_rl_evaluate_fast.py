@@ -90,3 +90,19 @@ def test_torch_threads_are_restored() -> None:
     with pytest.raises(ValueError):
         with torch_threads_set(0):
             pass
+
+
+def test_recurrent_predict_path_is_batch_invariant_from_16_slots() -> None:
+    """DS-RNN (the protocol's recurrent row) stays on ``predict`` over every slot; with the new
+    default batch its batches are larger, which must not change a number (>= 16 rows)."""
+    from evonav.rl.policies import get_policy_config, wrap_env_for_policy
+    from evonav.rl.train import build_model, default_env_factory, get_algo_config
+
+    sim = resolve_sim_config(SIM)
+    pcfg, acfg = get_policy_config("dsrnn_laptop"), get_algo_config("ppo_laptop")
+    env = wrap_env_for_policy(default_env_factory(sim, acfg.num_envs, "crowdnav_nopred", 0), pcfg)
+    model = build_model(acfg, pcfg, env, seed=0)
+    seeds = make_manifest("test", 20).seeds
+    eps = [evaluate_model(SB3RobotPolicy(model, pcfg), seeds, sim, batch_size=bs,
+                          horizon_steps=40)[0] for bs in (16, DEFAULT_BATCH_SIZE)]
+    pd.testing.assert_frame_equal(eps[0], eps[1], check_exact=True)
