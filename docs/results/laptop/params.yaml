@@ -1,0 +1,175 @@
+# evonav parameters, grouped by stage. This file is the "laptop" preset (the default params.yaml; full pipeline <= 60 min on 2 cores).
+# Switch preset with:  evonav preset smoke|laptop|paper   (copies presets/<name>.yaml over params.yaml)
+preset: laptop
+seed: 0
+settings: [random, no_random]        # the settings the search and final-evaluation stages run in (DVC foreach)
+
+sim:                      # evonav.sim.SimConfig overrides on top of each setting's preset (CrowdNav++ values)
+  human_num: 20
+  max_human_num: 20
+
+eval:                     # evaluation of classical and trained policies on the fixed test manifest
+  episodes: 100
+  human_num: 20
+
+baselines_classical:      # the SF and ORCA rows of the main table
+  settings: [random, no_random]
+  policies: [orca, orca_frozen, social_force]   # orca_frozen: ORCA with CrowdNav++'s frozen robot-ORCA radii
+  gifs: 2
+
+collect:                  # the Stage I dataset: M scenarios x N_traj trajectories per setting
+  scenarios: 100          # M
+  trajectories: 10        # N_traj (behaviour mix cycled, see evonav.data.behaviours)
+  batch_size: 32
+
+sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
+  require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all
+  uid_base: 300000        # when run as root: each candidate process runs as uid_base + its worker slot
+
+stage1:                   # evolution via analytical rules
+  dataset: data/trajectories/{setting}
+  scenarios: null          # use the first M' scenarios (null = all)
+  population: 8           # N
+  generations: 10          # G1
+  elites: 1
+  mutation: 0.5           # fractions of the N - elites offspring slots
+  crossover: 0.25
+  restart: 0.25
+  max_repairs: 2
+  on_few_valid: fail      # fewer valid candidates than stage2.population: fail (with the reasons) | continue (hand on the valid ones)
+  workers: 2              # sandbox worker processes
+  budget_s: 120           # wall-clock budget per candidate evaluation (s)
+  rules:
+    key: [succeeded, not_collided, progress]   # tiers: reached goal > still going (by progress) > collided
+    progress_bin: 0.0
+    constant_reward_score: 0.0
+
+stage2:                   # lightweight proxy rollouts (A2C proxy)
+  input: out/stage1/{setting}/population.json
+  population: 8           # the top candidates of Stage I that enter (null = all N)
+  rounds: 4               # G2
+  train_steps: 40000    # K2 env-steps per training
+  algo: a2c_proxy
+  policy: proxy_a2c
+  human_num: 5            # crowd size for training and evaluation (null = eval.human_num)
+  train_seeds: [0]
+  eval_episodes: 50       # E2 (stage2 seed manifest)
+  horizon_steps: 100      # T_short
+  workers: 2             # parallel trainings (process backend)
+  backend: process        # process | ray (pip install 'evonav[ray]')
+  ray_address: null       # null = start a local Ray instance
+  device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
+  timeout_s: 900
+  revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
+
+stage3:                   # full refinement (CrowdNav++-class attention policy, PPO)
+  input: out/stage2/{setting}/population.json
+  population: 2
+  rounds: 2               # G3
+  train_steps: 800000     # K3
+  algo: ppo_laptop
+  policy: crowdnav_laptop
+  human_num: 5            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
+  train_seeds: [0]
+  eval_episodes: 100      # E3 (stage3 seed manifest), full-length episodes
+  human_nums: [5, 10, 15, 20]
+  workers: 2             # parallel trainings (process backend)
+  backend: process        # process | ray (pip install 'evonav[ray]')
+  ray_address: null       # null = start a local Ray instance
+  device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
+  timeout_s: 1800
+  revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
+
+final_eval:               # final-evaluation protocol (evonav.rl.protocol): the learned rows of the main table
+  recipe: stage3          # training recipe group: null entries below take its train_steps / algo / human_num / human_nums / timeout_s
+  train_seeds: [1000, 1001, 1002]   # fresh: disjoint from every search stage's train_seeds (checked)
+  train_steps: 400000      # K env-steps per training (null = recipe's K3); laptop: K3/2 so the pipeline fits 2 h (README)
+  algo: null
+  human_num: null         # training crowd size (null = recipe's)
+  human_nums: [5, 10, 15, 20]   # H evaluated (held-out test manifest)
+  episodes: null          # E test episodes (null = eval.episodes)
+  workers: 2              # parallel trainings
+  timeout_s: 7200          # per training (s); a guard only (null = recipe's)
+  cache_dir: runs/final_eval   # run cache shared by every final-evaluation stage (outside DVC outs)
+  methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's
+    crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null}
+    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: 50000}   # K/8: ~ the CPU time of CrowdNav++ at K (docs/fidelity.md "DS-RNN")
+    evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null}
+    eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null}   # stage final_eureka
+    card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null}         # stage final_card
+
+table_main:               # the paper's Table 1 beside ours
+  human_num: 20           # H of the main table (the paper's setting: 20 humans)
+  paper_values: evonav/report/paper_table1.csv
+
+eureka:                   # Eureka baseline; laptop/smoke = the published protocol x 1/18 in trainings (EvoNav Stage III's own factor: 4 of 72), Eureka 80 -> 4; trained with the stage3 recipe and train_steps
+  iterations: 2           # I (paper: 5; the released config.yaml defaults differ: 1 x 3)
+  samples: 2              # K reward samples per iteration (paper: 16)
+  context: iteration      # iteration (previous iteration's best, released code) | global (best so far)
+
+card:                     # CARD baseline; 10 x 1/18 iterations floored at 2 (the least that runs TPE); bank = 100 x stage3.eval_episodes factor
+  iterations: 2           # paper preset: 10 (count unconfirmed; the released code declares reflection_num 10)
+  threshold: 0.8          # TPE pass level
+  bank_episodes: 20       # deterministic rollouts per trained policy (trajectory_num)
+  skip_training_on_tpe_fail: true   # true = the paper's reading; false = the released code (trains anyway)
+  log_points: 5           # process-feedback points over training
+  log_interval: 10        # steps between lines of trajectory / preference feedback
+  max_tries: 3            # Coder answers per iteration until the code is valid
+
+llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers
+  proposer: offline       # offline | openai
+  mode: auto              # record | replay | auto
+  base_url: null
+  model: null
+  temperature: 1.0
+  max_tokens: 4096
+  max_attempts: 3
+  offline_library: expert  # offline proposer: expert (CrowdNav++ terms/constants, labelled offline-expert) | neutral (generic terms, random weights: the no-LLM ablation)
+  prices: {}
+
+ablation:                 # the paper's Table 2 (stage ablation): R1[0], R2[0], R3[0] and CrowdNav++ retrained + evaluated by final_eval (same recipe and run cache)
+  human_num: 20           # H of the table (= table_main.human_num, the paper's 20 humans); must be one of final_eval.human_nums
+  rows: [crowdnav, stage1, stage1_2, full]   # CrowdNav++, EvoNav (Stage I), (Stage I+II), (Full)
+  paper_values: evonav/report/paper_ablation.csv
+
+proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candidates re-measured UNREFINED at Stage II and Stage III fidelity (stage recipes)
+  finalists: 8            # top candidates of R1 (Stage I ranking)
+  select: top             # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top)
+  stage2: {train_steps: 40000, eval_episodes: 50, train_seeds: [0, 1]}   # laptop default = stage2's own K2 and E2 (algo/policy/human_num/horizon: stage2's)
+  stage3: {train_steps: 800000, eval_episodes: 100, train_seeds: [0, 1]}   # laptop default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
+  top_k: 3                # top-k preservation for k = 1..top_k
+  bootstrap: 2000         # seeded paired resamples of candidates for the 95 % interval of each rho
+  workers: 2              # parallel trainings
+  cache_dir: runs/proxy_consistency   # trainings + evaluations (outside DVC outs: analysis params do not retrain)
+behaviour:                # trajectories of trained and classical policies on the same held-out test scenarios (stage behaviour)
+  setting: null           # null = the first of settings
+  human_num: null         # H of the scan and the drawings (null = table_main.human_num)
+  train_seed: null        # whose models are drawn (null = the first of final_eval.train_seeds)
+  scan: null              # test seeds scanned, in manifest order (null = the final evaluation's E)
+  compare: [crowdnav, evonav]                   # the pair whose outcomes must differ
+  policies: [crowdnav, evonav, orca, social_force]
+  differing: 3            # k: the first k scanned scenarios where the compared outcomes differ
+  random: 2               # r: then r drawn with a seeded RNG from the rest
+  seed: 0                 # RNG seed of that draw
+  gifs: 1                 # the first gifs chosen scenarios get a GIF per policy
+
+overview:                 # the last stage: every table and figure of the run in one place
+  analyses: [ablation, proxy_consistency, llm_comparison, cost, behaviour]   # issue-15 stages shown (missing ones say so)
+llm_comparison:           # the paper's LLM comparison: the EvoNav search once per proposer configuration, each winner retrained and evaluated by the final protocol (docs/fidelity.md "LLM comparison")
+  stages: 1               # search stages per configuration: 1 (Stage I, winner R1[0]) | 2 (I+II, R2[0]) | 3 (full search, Stage III's best)
+  setting: null           # simulator setting (null = the first of settings)
+  reach_timeout_s: 3      # a server that does not answer GET <base_url>/models in this time is reported "not run"
+  baseline: crowdnav      # final_eval.methods key of the reference row
+  paper_values: evonav/report/paper_llm_comparison.csv
+  runs:                   # label (folder out/llm_comparison/runs/<label>), size, transcript (a recorded run folder to replay, null = record), then llm keys
+    - {label: offline-expert, size: null, proposer: offline, offline_library: expert, base_url: null, model: null, temperature: 1.0, transcript: null}
+    - {label: offline-neutral, size: null, proposer: offline, offline_library: neutral, base_url: null, model: null, temperature: 1.0, transcript: null}
+
+cost:                     # the paper's cost table (tab:cost_simple) from the recorded accounting of every stage (docs/fidelity.md "Cost")
+  settings: null          # settings to tabulate (null = settings)
+  prices:                 # GPU and token prices derived from the paper's cost table; cpu_per_hour is ours
+    gpu_per_hour: 0.50    # $ per GPU-hour: $18.00 / 36 h (CARD) = $4.60 / 9.2 h (EvoNav)
+    cpu_per_hour: 0.04    # $ per CPU-core-hour: our assumption (about one on-demand cloud vCPU), prices CPU-only runs
+    prompt_per_1m: 0.2917 # $ per 1M tokens: $0.21 / 720K (EvoNav; CARD's 72K -> $0.021, printed $0.02); one blended rate
+    completion_per_1m: 0.2917
+  paper_values: evonav/report/paper_cost.csv
