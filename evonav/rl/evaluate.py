@@ -124,20 +124,14 @@ class SB3RobotPolicy:
             n = obs["robot_node"].shape[0]
             frame = np.concatenate([obs["temporal_edges"].reshape(n, -1),
                                     obs["robot_node"].reshape(n, -1)], axis=1)
-            if rows is None:
-                self._hist[:, :-1] = self._hist[:, 1:]
-                self._hist[:, -1] = frame
-                s = np.flatnonzero(self._start)
-                self._hist[s] = frame[s][:, None, :]
-                out[HISTORY_KEY] = self._hist.reshape(n, -1).copy()
-            else:
-                h = self._hist[rows]
-                h[:, :-1] = h[:, 1:].copy()
-                h[:, -1] = frame
-                s = np.flatnonzero(self._start[rows])
-                h[s] = frame[s][:, None, :]
-                self._hist[rows] = h
-                out[HISTORY_KEY] = h.reshape(n, -1)
+            sel = slice(None) if rows is None else rows
+            h = self._hist[sel]          # a view (all slots) or a copy (the given rows)
+            h[:, :-1] = h[:, 1:].copy()
+            h[:, -1] = frame
+            s = np.flatnonzero(self._start[sel])
+            h[s] = frame[s][:, None, :]
+            self._hist[sel] = h
+            out[HISTORY_KEY] = h.reshape(n, -1).copy()
         return out
 
     def mean_action(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
