@@ -87,6 +87,10 @@ class SB3RobotPolicy:
         self.deterministic = bool(deterministic)
         self.name = name or self.cfg.name
         self.direct = bool(direct) and self.deterministic and _has_mean_action(model, self.cfg)
+        from evonav.rl.flatobs import model_layout
+
+        #: flat-observation layout of a model trained with ``flat_obs`` (None: Dict observations)
+        self.layout = model_layout(model)
         self._n = 0
         self._start = np.zeros(0, bool)
         self._state: Any = None
@@ -134,9 +138,15 @@ class SB3RobotPolicy:
             out[HISTORY_KEY] = h.reshape(n, -1).copy()
         return out
 
-    def mean_action(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+    def model_input(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray] | np.ndarray:
+        """An :meth:`observe`-d batch in the model's layout: the Dict itself, or ``(n, size)``
+        float32 for a model trained on flat observations (:mod:`evonav.rl.flatobs`)."""
+        return obs if self.layout is None else self.layout.flatten(obs)
+
+    def mean_action(self, obs: Mapping[str, np.ndarray] | np.ndarray) -> np.ndarray:
         """Deterministic actions ``(n, 2)`` float32 of a feed-forward policy for ``n`` observation
-        rows (already :meth:`observe`-d), without SB3's ``predict`` wrapper.
+        rows (already :meth:`observe`-d and in the model's layout, :meth:`model_input`), without
+        SB3's ``predict`` wrapper.
 
         The operations of ``ActorCriticPolicy.predict(obs, deterministic=True)``: the same
         ``extract_features`` (``preprocess_obs`` + the actor's extractor), ``mlp_extractor
@@ -151,15 +161,16 @@ class SB3RobotPolicy:
         p = self.model.policy
         if p.training:
             p.set_training_mode(False)
-        n = obs["robot_node"].shape[0]
+        flat = not isinstance(obs, Mapping)
+        n = obs.shape[0] if flat else obs["robot_node"].shape[0]
         pad = self.MIN_ROWS - n
+
+        def tensor(v: Any) -> Any:
+            x = th.as_tensor(np.asarray(v), device=p.device)
+            return th.cat([x, x[:1].expand(pad, *x.shape[1:])], 0) if pad > 0 else x
+
         with th.inference_mode():
-            t = {}
-            for k, v in obs.items():
-                x = th.as_tensor(np.asarray(v), device=p.device)
-                if pad > 0:
-                    x = th.cat([x, x[:1].expand(pad, *x.shape[1:])], 0)
-                t[k] = x
+            t = tensor(obs) if flat else {k: tensor(v) for k, v in obs.items()}
             feats = BasePolicy.extract_features(p, t, p.pi_features_extractor)
             mean = p.action_net(p.mlp_extractor.forward_actor(feats))
         act = mean.cpu().numpy()[:n].reshape((-1, *p.action_space.shape))
@@ -169,7 +180,7 @@ class SB3RobotPolicy:
         """Actions ``(n, 2)`` for a raw observation batch of ``n`` envs."""
         n = obs["robot_node"].shape[0]
         self._ensure(n)
-        o = self.observe(obs)
+        o = self.model_input(self.observe(obs))
         if self.direct:
             act = self.mean_action(o)
         elif self.cfg.recurrence in ("gru", "srnn"):
@@ -190,7 +201,7 @@ class SB3RobotPolicy:
         ids = np.flatnonzero(world.active)
         if ids.size:
             o = self.observe(world.observe(ids), rows=ids)
-            out[ids] = self.mean_action(o)
+            out[ids] = self.mean_action(self.model_input(o))
             self._start[ids] = False
         return out
 
@@ -199,7 +210,7 @@ def _has_mean_action(model: Any, cfg: PolicyConfig) -> bool:
     """Whether :meth:`SB3RobotPolicy.mean_action` computes exactly what ``model.predict(...,
     deterministic=True)`` does: a feed-forward SB3 ``ActorCriticPolicy`` whose prediction
     methods are SB3's own, with a diagonal Gaussian, an unsquashed Box action space and a Dict
-    observation."""
+    observation or a flat one with its layout (:mod:`evonav.rl.flatobs`)."""
     if model is None or cfg.recurrence not in ("none", "framestack"):
         return False
     from gymnasium import spaces
@@ -215,7 +226,9 @@ def _has_mean_action(model: Any, cfg: PolicyConfig) -> bool:
         ("get_distribution", ActorCriticPolicy), ("extract_features", ActorCriticPolicy),
         ("_get_action_dist_from_latent", ActorCriticPolicy)))
     return (same and type(p.action_dist) is DiagGaussianDistribution and not p.squash_output
-            and isinstance(p.action_space, spaces.Box) and isinstance(p.observation_space, spaces.Dict)
+            and isinstance(p.action_space, spaces.Box)
+            and (isinstance(p.observation_space, spaces.Dict)
+                 or getattr(p.features_extractor, "layout", None) is not None)
             and getattr(type(model), "predict", None) is _base_predict())
 
 

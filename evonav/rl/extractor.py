@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -97,19 +97,26 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
     human-human keys and get exactly zero weight in the robot-human attention. With no human
     detected the attention output is a zero vector (no NaN).
 
-    :param observation_space: the simulator's Dict space (optionally with ``robot_history``).
+    :param observation_space: the simulator's Dict space (optionally with ``robot_history``),
+        or with ``layout`` the flat ``Box`` of that layout (:mod:`evonav.rl.flatobs`).
     :param widths: layer widths.
+    :param layout: flat-observation layout (``ObsLayout`` or its JSON); the flat tensor is sliced
+        back into the Dict fields before the forward (same network, same parameters).
     """
 
-    def __init__(self, observation_space: spaces.Dict, widths: ExtractorWidths | dict = PAPER_WIDTHS,
-                 impl: Literal["fast", "reference"] = "fast"):
+    def __init__(self, observation_space: spaces.Space, widths: ExtractorWidths | dict = PAPER_WIDTHS,
+                 impl: Literal["fast", "reference"] = "fast", layout: Any = None):
+        from evonav.rl.flatobs import extractor_layout
+
         if impl not in ("fast", "reference"):
             raise ValueError(f"CrowdAttnExtractor impl must be 'fast' or 'reference', got {impl!r}")
         self.impl = impl
         if isinstance(widths, dict):
             widths = ExtractorWidths(**widths)
-        h_max, edge_dim = _check_obs_space(observation_space)
+        dict_space, self.layout = extractor_layout(observation_space, layout)
+        h_max, edge_dim = _check_obs_space(dict_space)
         super().__init__(observation_space, features_dim=2 * widths.core_in)
+        observation_space = dict_space
         self.widths = widths
         self.h_max = h_max
         self.use_history = HISTORY_KEY in observation_space.spaces
@@ -147,8 +154,11 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
             robot_in = th.cat([robot_in, rel, th.linalg.vector_norm(rel, dim=1, keepdim=True)], 1)
         return self.robot_linear(robot_in)
 
-    def forward(self, obs: dict[str, th.Tensor]) -> th.Tensor:
-        """``(B, 2 * core_in)`` features (the fast path unless ``impl="reference"``)."""
+    def forward(self, obs: dict[str, th.Tensor] | th.Tensor) -> th.Tensor:
+        """``(B, 2 * core_in)`` features (the fast path unless ``impl="reference"``); a flat
+        ``(B, layout.size)`` tensor is sliced back into the Dict fields first."""
+        if self.layout is not None:
+            obs = self.layout.unflatten(obs)
         if self.impl == "reference":
             return self.forward_reference(obs)
         return self.forward_fast(obs)

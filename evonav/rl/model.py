@@ -15,15 +15,16 @@ from evonav.rl.policies import PolicyConfig, get_policy_config, policy_spec
 
 
 def build_model(algo: AlgoConfig, policy: PolicyConfig, env: Any, *, seed: int,
-                device: str = "cpu") -> Any:
+                device: str = "cpu", obs_layout: Any = None) -> Any:
     """Construct the SB3 / sb3-contrib model for ``env`` (already wrapped for the policy, see
     ``wrap_env_for_policy``). An unbounded action space is given finite bounds
-    (:func:`finite_action_space`)."""
+    (:func:`finite_action_space`). ``obs_layout``: the env gives flat observations of this
+    :class:`~evonav.rl.flatobs.ObsLayout` (:class:`~evonav.rl.flatobs.FlatObsVecEnv`)."""
     if algo.algo != policy.algo:
         raise ValueError(f"algo config is {algo.algo!r} but policy {policy.name!r} is for "
                          f"{policy.algo!r}")
     env = finite_action_space(env)
-    pol, kw = policy_spec(policy)
+    pol, kw = policy_spec(policy, obs_layout)
     common = dict(learning_rate=algo.learning_rate, n_steps=algo.n_steps, gamma=algo.gamma,
                   gae_lambda=algo.gae_lambda, ent_coef=algo.ent_coef, vf_coef=algo.vf_coef,
                   max_grad_norm=algo.max_grad_norm, policy_kwargs=kw, seed=seed, device=device,
@@ -47,7 +48,8 @@ def build_model(algo: AlgoConfig, policy: PolicyConfig, env: Any, *, seed: int,
 def load_model(path: str | os.PathLike, policy: PolicyConfig | str, device: str = "cpu") -> Any:
     """Load a model saved by :func:`~evonav.rl.train.train_candidate` (class chosen from the
     policy config) onto ``device`` ("cpu" | "cuda" | "auto") without unpickling anything from the
-    file (it comes from a worker; see :mod:`evonav.rl.safe_load`)."""
+    file (it comes from a worker; see :mod:`evonav.rl.safe_load`). Models trained with Dict or
+    with flat observations (``flat_obs``) both load; the file says which."""
     from evonav.rl.safe_load import safe_load
 
     policy = get_policy_config(policy)

@@ -200,19 +200,31 @@ class CrowdNavGRUPolicy(RecurrentActorCriticPolicy):
         super()._build(lr_schedule)
 
 
-def policy_spec(cfg: PolicyConfig) -> tuple[Any, dict[str, Any]]:
+def policy_spec(cfg: PolicyConfig, layout: Any = None) -> tuple[Any, dict[str, Any]]:
     """``(policy, policy_kwargs)`` to hand to SB3 ``PPO``/``A2C`` or sb3-contrib ``RecurrentPPO``.
 
-    For "framestack" the env must be wrapped with :func:`wrap_env_for_policy` first.
+    For "framestack" the env must be wrapped with :func:`wrap_env_for_policy` first. ``layout``
+    (an :class:`~evonav.rl.flatobs.ObsLayout` or its JSON): the env gives flat observations of
+    that layout; the extractor gets it as ``layout`` (recorded in the saved model) and the
+    feed-forward policy is SB3's ``MlpPolicy`` instead of ``MultiInputPolicy`` (the same network
+    behind the extractor). None leaves the spec exactly as before the option existed.
     """
+    lay = None
+    if layout is not None:
+        from evonav.rl.flatobs import ObsLayout
+
+        lay = ObsLayout.from_json(layout).to_json()
     if cfg.recurrence == "srnn":
         from evonav.rl.srnn import srnn_policy_spec
 
-        return srnn_policy_spec(cfg)
+        return srnn_policy_spec(cfg, lay)
     act = nn.Tanh if cfg.activation == "tanh" else nn.ReLU
+    fek: dict[str, Any] = {"widths": asdict(cfg.widths), "impl": cfg.extractor_impl}
+    if lay is not None:
+        fek["layout"] = lay
     kwargs: dict[str, Any] = {
         "features_extractor_class": CrowdAttnExtractor,
-        "features_extractor_kwargs": {"widths": asdict(cfg.widths), "impl": cfg.extractor_impl},
+        "features_extractor_kwargs": fek,
         "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
         "activation_fn": act,
         "log_std_init": cfg.log_std_init,
@@ -224,7 +236,7 @@ def policy_spec(cfg: PolicyConfig) -> tuple[Any, dict[str, Any]]:
     if cfg.recurrence == "gru":
         kwargs["lstm_hidden_size"] = cfg.rnn_hidden
         return CrowdNavGRUPolicy, kwargs
-    return "MultiInputPolicy", kwargs
+    return ("MultiInputPolicy" if lay is None else "MlpPolicy"), kwargs
 
 
 class RobotHistoryWrapper(VecEnvWrapper):

@@ -9,7 +9,9 @@ LLM-written reward code, so its ``model.zip`` is untrusted input for the host. T
 2. replaces EVERY ``":serialized:"`` entry with an object we build: policy class and
    ``policy_kwargs`` from the :class:`~evonav.rl.policies.PolicyConfig` (as the algorithm's own
    constructor completes them at training time), observation / action spaces parsed from the
-   human-readable fields SB3 writes next to the blob (strict regexes, ``Box`` only), constant
+   human-readable fields SB3 writes next to the blob (strict regexes, ``Box`` only; a model
+   trained on flat observations: the flat ``Box`` rebuilt from the layout in its readable
+   extractor kwargs, :mod:`evonav.rl.flatobs`), constant
    schedules (only inference is needed), and ``None`` / empty containers for rollout state;
    a serialized key we do not know raises :class:`UnsafeModelError` (never unpickled);
 3. hands SB3 an in-memory copy of the archive whose ``data`` holds no ``":serialized:"`` entry at
@@ -186,6 +188,35 @@ def _same_evonav_class(ours: Any, text: Any) -> bool:
         return False
 
 
+def flat_layout(data: dict[str, Any], path: Any) -> Any:
+    """The :class:`~evonav.rl.flatobs.ObsLayout` of a model trained on flat observations (its
+    observation space is a ``Box``; the layout is the readable JSON in its extractor kwargs), or
+    None for a Dict-observation model."""
+    entry = data.get("observation_space")
+    if not (isinstance(entry, dict) and "gymnasium.spaces.box.Box" in str(entry.get(":type:"))):
+        return None
+    from evonav.rl.flatobs import ObsLayout
+
+    pk = data.get("policy_kwargs")
+    fek = pk.get("features_extractor_kwargs") if isinstance(pk, dict) else None
+    if not isinstance(fek, dict) or "layout" not in fek:
+        raise UnsafeModelError(f"{path}: Box observation space without a flat-observation layout")
+    try:
+        return ObsLayout.from_json(fek["layout"])
+    except (TypeError, ValueError) as e:
+        raise UnsafeModelError(f"{path}: unreadable flat-observation layout: {e}") from e
+
+
+def flat_space_checked(layout: Any, data: dict[str, Any], path: Any) -> Any:
+    """The flat ``Box`` of ``layout``, checked against the shape and dtype the file records."""
+    entry = data["observation_space"]
+    space = layout.flat_space()
+    if entry.get("_shape") != list(space.shape) or entry.get("dtype") != str(space.dtype):
+        raise UnsafeModelError(f"{path}: observation space {entry.get('_shape')} "
+                               f"{entry.get('dtype')} does not match its layout {space}")
+    return space
+
+
 def _replacements(data: dict[str, Any], cls: Any, policy: Any, path: Any) -> dict[str, Any]:
     from evonav.rl.policies import policy_spec
 
@@ -204,7 +235,8 @@ def _replacements(data: dict[str, Any], cls: Any, policy: Any, path: Any) -> dic
     steps = [data.get(k, 1) for k in ("n_steps", "n_envs", "batch_size")]
     if not all(type(x) is int and 0 < x for x in steps) or steps[0] * steps[1] > MAX_ROLLOUT:
         raise UnsafeModelError(f"{path}: implausible n_steps / n_envs / batch_size {steps}")
-    pol, kw = policy_spec(policy)
+    layout = flat_layout(data, path)
+    pol, kw = policy_spec(policy, layout)
     # the algorithm's constructor completes policy_kwargs (A2C adds RMSprop) and resolves the
     # policy name; build_model passes the same, so this equals what training saved
     template = cls(pol, env=None, policy_kwargs=kw, _init_setup_model=False)
@@ -216,7 +248,8 @@ def _replacements(data: dict[str, Any], cls: Any, policy: Any, path: Any) -> dic
         if bad:
             raise UnsafeModelError(f"{path}: model was saved with other policy_kwargs {bad} than "
                                    f"policy config {policy.name!r} builds")
-    rep["observation_space"] = observation_space_from_json(data.get("observation_space"))
+    rep["observation_space"] = (observation_space_from_json(data.get("observation_space"))
+                                if layout is None else flat_space_checked(layout, data, path))
     rep["action_space"] = action_space_from_json(data.get("action_space"))
     rep.update(ROLLOUT_STATE)
     for k in BUFFERS:

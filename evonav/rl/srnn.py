@@ -52,12 +52,16 @@ class SRNNInput(BaseFeaturesExtractor):
     relative positions (first 2 of the 12 spatial-edge columns; predictions dropped) and the
     visibility mask. Undetected humans' positions are zeroed (the padding value is never seen)."""
 
-    def __init__(self, observation_space: spaces.Dict):
-        se = observation_space["spatial_edges"].shape
-        self.h_max = int(se[0])
+    def __init__(self, observation_space: spaces.Space, layout: Any = None):
+        from evonav.rl.flatobs import extractor_layout
+
+        dict_space, self.layout = extractor_layout(observation_space, layout)
+        self.h_max = int(dict_space["spatial_edges"].shape[0])
         super().__init__(observation_space, features_dim=ROBOT_NODE + ROBOT_VEL + 3 * self.h_max)
 
-    def forward(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+    def forward(self, obs: dict[str, th.Tensor] | th.Tensor) -> th.Tensor:
+        if self.layout is not None:  # flat observations (evonav.rl.flatobs)
+            obs = self.layout.unflatten(obs)
         b = obs["robot_node"].shape[0]
         rel = obs["spatial_edges"].reshape(b, self.h_max, -1)[:, :, :2]
         mask = (obs["visible_masks"].reshape(b, self.h_max) > 0.5).to(rel.dtype)
@@ -136,8 +140,12 @@ class SRNNPolicy(RecurrentActorCriticPolicy):
 
     def __init__(self, observation_space: spaces.Dict, action_space: spaces.Space, lr_schedule: Any,
                  *args: Any, srnn: dict[str, Any] | None = None, **kwargs: Any):
+        from evonav.rl.flatobs import extractor_layout
+
         self._srnn = dict(srnn or {})
-        self._h_max = int(observation_space["spatial_edges"].shape[0])
+        fek = kwargs.get("features_extractor_kwargs") or {}
+        dict_space, _ = extractor_layout(observation_space, fek.get("layout"))
+        self._h_max = int(dict_space["spatial_edges"].shape[0])
         kwargs["features_extractor_class"] = SRNNInput
         kwargs["shared_lstm"] = False
         kwargs["enable_critic_lstm"] = True
@@ -174,12 +182,15 @@ def srnn_widths(cfg: Any) -> dict[str, Any]:
             "goal_relative": bool(w.goal_relative)}
 
 
-def srnn_policy_spec(cfg: Any) -> tuple[Any, dict[str, Any]]:
-    """``(SRNNPolicy, policy_kwargs)`` for sb3-contrib ``RecurrentPPO``."""
+def srnn_policy_spec(cfg: Any, layout: Any = None) -> tuple[Any, dict[str, Any]]:
+    """``(SRNNPolicy, policy_kwargs)`` for sb3-contrib ``RecurrentPPO``; ``layout`` (JSON of an
+    :class:`~evonav.rl.flatobs.ObsLayout`): flat observations, handed to :class:`SRNNInput`."""
     act = nn.Tanh if cfg.activation == "tanh" else nn.ReLU
-    return SRNNPolicy, {"srnn": srnn_widths(cfg),
-                        "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-                        "activation_fn": act, "log_std_init": cfg.log_std_init}
+    kw = {"srnn": srnn_widths(cfg), "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+          "activation_fn": act, "log_std_init": cfg.log_std_init}
+    if layout is not None:
+        kw["features_extractor_kwargs"] = {"layout": layout}
+    return SRNNPolicy, kw
 
 
 def packed_state_size(h_max: int, cfg: Any) -> int:

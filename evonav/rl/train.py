@@ -34,6 +34,7 @@ from evonav.rl.curve import (CURVE_COLUMNS, curve_callback, episode_outcome, out
 from evonav.rl.envs import (ACTION_BOUND, EnvFactory, default_env_factory, finite_action_space,
                             resolve_sim_config, training_env_seed, training_sim_config,
                             wrap_learner_env)
+from evonav.rl.flatobs import layout_name, wrap_flat
 from evonav.rl.model import build_model, load_model, resolve_device
 from evonav.rl.policies import PolicyConfig, get_policy_config, wrap_env_for_policy
 from evonav.rl.result import TrainResult, set_failure
@@ -65,6 +66,7 @@ def train_candidate(
     curve_rows: int = 100,
     process_limits: Any = None,
     callbacks: Sequence[Any] = (),
+    flat_obs: bool = False,
 ) -> TrainResult:
     """Train a fresh policy for ``steps`` env-steps with the reward ``reward_spec``.
 
@@ -87,6 +89,9 @@ def train_candidate(
         built (the candidate's module body runs confined). Irreversible: only pass it in a
         dedicated worker process (:mod:`evonav.rl.workers` confines itself instead).
     :param callbacks: extra SB3 callbacks (e.g. :func:`evonav.rl.monitor.make_eval_callback`).
+    :param flat_obs: train on flat float32 observations (:mod:`evonav.rl.flatobs`): a speed
+        option, the same network and parameters; recorded as ``extra["obs_layout"]``
+        ("dict" | "flat") and, when flat, in the saved model's extractor kwargs.
     :return: :class:`TrainResult`; a failing candidate gives ``ok=False`` and its ``failure``.
     :raises ValueError: on bad configuration (before any training starts).
     """
@@ -137,9 +142,11 @@ def train_candidate(
         except cand_errors as e:  # e.g. the candidate does not load / compile
             set_failure(result, e, 0)
         else:
-            env = wrap_learner_env(wrap_env_for_policy(VecMonitor(finite_action_space(env)),
-                                                       pcfg), acfg)
-            model = build_model(acfg, pcfg, env, seed=int(seed), device=device)
+            env, layout = wrap_flat(wrap_env_for_policy(VecMonitor(finite_action_space(env)),
+                                                        pcfg), bool(flat_obs))
+            result.extra["obs_layout"] = layout_name(layout)
+            env = wrap_learner_env(env, acfg)
+            model = build_model(acfg, pcfg, env, seed=int(seed), device=device, obs_layout=layout)
             model.set_logger(configure(str(outdir / "sb3"), list(log_formats)))
             from evonav.rl.components import component_callback
 
