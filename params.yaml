@@ -60,6 +60,7 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   backend: process        # process | ray (pip install 'evonav[ray]')
   ray_address: null       # null = start a local Ray instance
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
+  flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   timeout_s: 900
   revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 
@@ -78,6 +79,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   backend: process        # process | ray (pip install 'evonav[ray]')
   ray_address: null       # null = start a local Ray instance
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
+  flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   timeout_s: 1800
   revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 

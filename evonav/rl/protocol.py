@@ -107,7 +107,9 @@ class ProtocolConfig:
     evaluations); eval_batch_size: env slots stepped together in an evaluation (speed only, not
     part of the cache key); device: torch device of the
     trainings and evaluations ("cpu" | "cuda" | "auto"; not part of the cache key); cache_dir:
-    the run cache; preset: params preset name (recorded in every row).
+    the run cache; preset: params preset name (recorded in every row); flat_obs: train on flat
+    observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
+    the cache key).
     """
 
     train_seeds: tuple[int, ...]
@@ -126,6 +128,7 @@ class ProtocolConfig:
     device: str = "cpu"
     cache_dir: str = "runs/final_eval"
     preset: str = "?"
+    flat_obs: bool = False
 
     def __post_init__(self) -> None:
         if not self.train_seeds or len(set(self.train_seeds)) != len(self.train_seeds):
@@ -219,7 +222,8 @@ def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None])
                        algo=cfg.algo, policy=r.method.policy,
                        sim=_sim(cfg, r.setting, cfg.train_human_num),
                        steps=cfg.steps_for(r.method),
-                       seed=r.seed, outdir=str(r.folder / "train"), device=cfg.device)
+                       seed=r.seed, outdir=str(r.folder / "train"), device=cfg.device,
+                       flat_obs=bool(cfg.flat_obs))
              for r in runs]
     if tasks:
         log(f"final_eval: {len(tasks)} trainings to run or resume ({cfg.workers} workers)")
@@ -396,7 +400,7 @@ def search_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
 def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
     """``final_eval`` group on top of the recipe group it names (``recipe: stage3``): null
     entries take the recipe's ``train_steps``, ``algo``, ``human_num`` (training crowd),
-    ``human_nums``, ``timeout_s`` and ``device``; ``episodes`` null = ``eval.episodes``,
+    ``human_nums``, ``timeout_s``, ``device`` and ``flat_obs``; ``episodes`` null = ``eval.episodes``,
     the evaluation batch is ``eval.batch_size``; the
     sandbox limits are the top-level ``sandbox`` group under ``final_eval.sandbox``."""
     fe = dict(params["final_eval"])
@@ -419,7 +423,13 @@ def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
         limits={**(params.get("sandbox") or {}), **(fe.get("sandbox") or {})},
         eval_batch_size=int(ev.get("batch_size") or 128),
         device=str(pick("device", default="cpu")), cache_dir=str(fe.get("cache_dir", "runs/final_eval")),
-        preset=str(params.get("preset", "?")))
+        preset=str(params.get("preset", "?")), flat_obs=_flag(pick("flat_obs", default=False)))
+
+
+def _flag(v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise ValueError(f"flat_obs must be true or false, got {v!r}")
+    return v
 
 
 def methods_from_params(params: Mapping[str, Any], keys: Sequence[str]) -> list[Method]:

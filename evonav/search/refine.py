@@ -64,7 +64,9 @@ class RefineConfig:
     latest is worse by more than revert_z standard errors (:mod:`evonav.search.lineage`);
     device: torch device of trainings and evaluation ("cpu" | "cuda" | "auto"; not part of
     the fingerprint); eval_batch_size: env slots stepped together in an evaluation (params
-    ``eval.batch_size``; speed only, not part of the fingerprint).
+    ``eval.batch_size``; speed only, not part of the fingerprint); flat_obs: train on flat
+    observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
+    the fingerprint).
     """
 
     stage: str = "stage2"
@@ -88,6 +90,7 @@ class RefineConfig:
     revert_z: float = 1.0
     device: str = "cpu"
     eval_batch_size: int = 128
+    flat_obs: bool = False
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or self.train_steps < 1 or self.eval_episodes < 1:
@@ -100,7 +103,8 @@ class RefineConfig:
     def fingerprint(self) -> dict[str, Any]:
         """The settings that decide results (where trainings run does not)."""
         d = asdict(self)
-        for k in ("workers", "backend", "ray_address", "ray_num_cpus", "device", "eval_batch_size"):
+        for k in ("workers", "backend", "ray_address", "ray_num_cpus", "device", "eval_batch_size",
+                  "flat_obs"):
             d.pop(k)
         return json.loads(json.dumps(d, default=repr))
 
@@ -127,8 +131,16 @@ def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, polic
                         backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
                         revert_z=float(s.get("revert_z", 1.0)),
                         device=str(s.get("device", "cpu")),
+                        flat_obs=_flag(s, "flat_obs", stage),
                         eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
                         seed=int(params.get("seed", 0)))
+
+
+def _flag(group: Mapping[str, Any], key: str, where: str) -> bool:
+    v = group.get(key, False)
+    if not isinstance(v, bool):
+        raise ValueError(f"{where}.{key} must be true or false, got {v!r}")
+    return v
 
 
 def focus_note(m: dict[str, float], population: Sequence[dict[str, float]]) -> str:

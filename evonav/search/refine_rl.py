@@ -32,7 +32,8 @@ def training_tasks(cfg: RefineConfig, pop: Sequence[Individual], round_dir: Path
                               "limits": cfg.limits or None},
                       algo=cfg.algo, policy=cfg.policy, sim=sim,
                       steps=int(cfg.train_steps), seed=int(s),
-                      outdir=str(round_dir / ind.id / f"seed{s}"), device=cfg.device)
+                      outdir=str(round_dir / ind.id / f"seed{s}"), device=cfg.device,
+                      flat_obs=bool(cfg.flat_obs))
             for ind in pop for s in cfg.train_seeds]
 
 

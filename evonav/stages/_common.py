@@ -16,8 +16,8 @@ from evonav.search.population import Individual, check_measured
 RESULT_NEUTRAL: dict[str, tuple[str, ...]] = {
     "llm": ("mode", "replay_dir", "timeout_s", "max_retries", "concurrency", "api_key_env"),
     "stage1": ("workers", "on_few_valid"),
-    "stage2": ("workers", "backend", "ray_address"),
-    "stage3": ("workers", "backend", "ray_address"),
+    "stage2": ("workers", "backend", "ray_address", "flat_obs"),
+    "stage3": ("workers", "backend", "ray_address", "flat_obs"),
 }
 
 
