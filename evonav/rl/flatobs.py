@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Mapping
 
 import numpy as np
@@ -68,16 +69,16 @@ class ObsLayout:
             if not s or not all(isinstance(d, int) and d > 0 for d in s):
                 raise ValueError(f"bad shape {s!r} in observation layout")
 
-    @property
+    @cached_property
     def sizes(self) -> tuple[int, ...]:
         return tuple(int(math.prod(s)) for s in self.shapes)
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Length of the flat vector."""
         return int(sum(self.sizes))
 
-    @property
+    @cached_property
     def slices(self) -> dict[str, slice]:
         """``{key: slice of the flat vector}``."""
         out, i = {}, 0
@@ -143,10 +144,8 @@ class ObsLayout:
     def flatten(self, obs: Mapping[str, Any]) -> np.ndarray:
         """A batch of Dict observations (``n`` rows per key) -> ``(n, size)`` float32."""
         n = int(np.shape(obs[self.keys[0]])[0])
-        out = np.empty((n, self.size), np.float32)
-        for k, sl in self.slices.items():
-            out[:, sl] = np.asarray(obs[k]).reshape(n, -1)
-        return out
+        return np.concatenate([np.asarray(obs[k]).reshape(n, -1) for k in self.keys], axis=1,
+                              dtype=np.float32)
 
     def flatten_one(self, obs: Mapping[str, Any]) -> np.ndarray:
         """One Dict observation -> ``(size,)`` float32 (``gymnasium.spaces.flatten``)."""
