@@ -258,6 +258,11 @@ def test_default_leaves_run_keys_and_fingerprints_unchanged() -> None:
                                    horizon_steps=None)
             assert ra.fingerprint() == rb.fingerprint()
         assert config_from_params(on).flat_obs is True
+        from evonav.search.reward_design import training_config  # Eureka / CARD: stage3's recipe
+
+        assert training_config(on, "eureka", "random").flat_obs is True
+        assert training_config(on, "card", "random").fingerprint() == \
+            training_config(p, "card", "random").fingerprint()
     bad = load_preset("smoke")
     bad["stage3"]["flat_obs"] = "yes"
     with pytest.raises(ValueError, match="flat_obs"):

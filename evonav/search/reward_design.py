@@ -50,7 +50,8 @@ class TrainingConfig:
     training per seed (statistics = mean over seeds); sim: SimConfig overrides; workers:
     parallel trainings; timeout_s: per training; limits: sandbox limits; seed: root seed;
     eval_batch_size: env slots stepped together in an evaluation (params ``eval.batch_size``;
-    speed only, not part of the fingerprint).
+    speed only, not part of the fingerprint); flat_obs: train on flat observations
+    (``stage3.flat_obs``, :mod:`evonav.rl.flatobs`; speed only, not part of the fingerprint).
     """
 
     stage: str = "eureka"
@@ -68,10 +69,11 @@ class TrainingConfig:
     backend: str = "process"
     ray_address: str | None = None
     eval_batch_size: int = 128
+    flat_obs: bool = False
 
     def fingerprint(self) -> dict[str, Any]:
         d = asdict(self)
-        for k in ("workers", "backend", "ray_address", "eval_batch_size"):
+        for k in ("workers", "backend", "ray_address", "eval_batch_size", "flat_obs"):
             d.pop(k)
         return json.loads(json.dumps(d, default=repr))
 
@@ -92,7 +94,8 @@ def training_config(params: Mapping[str, Any], stage: str, setting: str) -> Trai
                           timeout_s=r["timeout_s"], limits=dict(g.get("sandbox") or {}),
                           seed=int(params.get("seed", 0)), backend=r["backend"] or "process",
                           ray_address=r["ray_address"],
-                          eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128))
+                          eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
+                          flat_obs=bool(s3.get("flat_obs", False)))
 
 
 # ----------------------------------------------------------------------------- candidates
@@ -145,7 +148,7 @@ def train_all(cfg: TrainingConfig, cands: Sequence[tuple[str, str]], round_dir: 
                                "limits": cfg.limits or None, "components": TERMS_FUNC},
                        algo=cfg.algo, policy=cfg.policy, sim=cfg.sim_dict(),
                        steps=int(cfg.train_steps), seed=int(s),
-                       outdir=str(round_dir / cid / f"seed{s}"))
+                       outdir=str(round_dir / cid / f"seed{s}"), flat_obs=bool(cfg.flat_obs))
              for cid, src in cands for s in cfg.train_seeds]
     if not tasks:
         return {}
