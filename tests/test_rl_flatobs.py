@@ -194,6 +194,23 @@ def test_tiny_flat_training_on_the_simulator_evaluates_like_dict(tmp_path) -> No
     assert pred[False].equals(pred[True])
 
 
+def test_eval_callback_during_a_flat_training_sees_the_dict_curve(tmp_path) -> None:
+    """The in-training evaluation (evonav.rl.monitor) runs on the flat training model as is."""
+    from evonav.rl.monitor import make_eval_callback
+    from evonav.rl.train import resolve_sim_config, train_candidate
+
+    sim = resolve_sim_config({"human_num": 2, "max_human_num": 20, "time_limit": 3.0})
+    algo = {"preset": "ppo_laptop", "num_envs": 2, "n_steps": 64, "n_minibatches": 2}
+    rows = {}
+    for flat in (False, True):
+        cb = make_eval_callback([3_000_000], sim, get_policy_config("crowdnav_laptop"), every=200)
+        r = train_candidate("crowdnav", algo, "crowdnav_laptop", None, 256, 0, tmp_path / str(flat),
+                            env_factory=fake_env_factory, log_formats=(), callbacks=[cb], flat_obs=flat)
+        assert r.ok
+        rows[flat] = [{k: v for k, v in row.items() if k != "wall_s"} for row in cb.rows]
+    assert len(rows[True]) >= 2 and json.dumps(rows[False]) == json.dumps(rows[True])  # NaN == NaN
+
+
 def test_safe_load_refuses_a_flat_model_whose_layout_does_not_fit(tmp_path) -> None:
     from evonav.rl.safe_load import UnsafeModelError
     from evonav.rl.train import load_model, train_candidate
