@@ -20,6 +20,8 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from evonav.rl.flatobs import extractor_layout
+
 #: Keys the extractor requires in the observation space.
 REQUIRED_KEYS = ("robot_node", "temporal_edges", "spatial_edges", "visible_masks")
 ROBOT_FEATURES = 9  # temporal_edges (2) + robot_node (7)
@@ -106,8 +108,6 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
 
     def __init__(self, observation_space: spaces.Space, widths: ExtractorWidths | dict = PAPER_WIDTHS,
                  impl: Literal["fast", "reference"] = "fast", layout: Any = None):
-        from evonav.rl.flatobs import extractor_layout
-
         if impl not in ("fast", "reference"):
             raise ValueError(f"CrowdAttnExtractor impl must be 'fast' or 'reference', got {impl!r}")
         self.impl = impl

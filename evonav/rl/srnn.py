@@ -43,6 +43,8 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from evonav.rl.flatobs import extractor_layout
+
 #: robot_node (7) + temporal_edges (2).
 ROBOT_NODE, ROBOT_VEL = 7, 2
 
@@ -53,8 +55,6 @@ class SRNNInput(BaseFeaturesExtractor):
     visibility mask. Undetected humans' positions are zeroed (the padding value is never seen)."""
 
     def __init__(self, observation_space: spaces.Space, layout: Any = None):
-        from evonav.rl.flatobs import extractor_layout
-
         dict_space, self.layout = extractor_layout(observation_space, layout)
         self.h_max = int(dict_space["spatial_edges"].shape[0])
         super().__init__(observation_space, features_dim=ROBOT_NODE + ROBOT_VEL + 3 * self.h_max)
@@ -140,8 +140,6 @@ class SRNNPolicy(RecurrentActorCriticPolicy):
 
     def __init__(self, observation_space: spaces.Dict, action_space: spaces.Space, lr_schedule: Any,
                  *args: Any, srnn: dict[str, Any] | None = None, **kwargs: Any):
-        from evonav.rl.flatobs import extractor_layout
-
         self._srnn = dict(srnn or {})
         fek = kwargs.get("features_extractor_kwargs") or {}
         dict_space, _ = extractor_layout(observation_space, fek.get("layout"))
