@@ -4,6 +4,7 @@ same policy, recipe, seed and budget, in the same run.
     .venv/bin/python benchmarks/flat_obs.py                        # laptop width, 3 x 16,384 steps each
     .venv/bin/python benchmarks/flat_obs.py --quick                # 3 x 4,096 steps each
     .venv/bin/python benchmarks/flat_obs.py --policy crowdnav_paper_ff --algo ppo_paper --steps 1920
+    .venv/bin/python benchmarks/flat_obs.py --quick --device cuda  # benchmarks/gpu_check.sh runs this
 
 Each measurement builds a fresh model on ``CrowdNavVecEnv`` (20 humans, CrowdNav++ reward) with the
 training's own wrappers (VecMonitor, robot history, reward scaling of the recipe; plus
@@ -13,7 +14,8 @@ processes on a shared machine); ``model.train`` (the PPO update) is timed separa
 (wall) is the rollout. The
 layouts alternate (dict, flat, dict, flat, ...) so machine load hits both alike; the table gives
 every repeat and the median ratio. Since the option does not change what is computed, the two
-layouts must end with bit-identical weights: that is checked and printed too. One torch thread
+layouts must end with bit-identical weights: that is checked and printed too (on CPU; CUDA kernels
+need not be deterministic). One torch thread
 unless ``--threads``. Nothing is asserted about speed.
 """
 
@@ -26,7 +28,7 @@ import time
 
 
 def measure(policy: str, algo: str, steps: int, flat: bool, seed: int = 0,
-            humans: int = 20) -> dict[str, float | object]:
+            humans: int = 20, device: str = "cpu") -> dict[str, float | object]:
     """One timed ``learn``: env-steps/s, wall s, update s, steps and the final state dict."""
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
@@ -43,7 +45,7 @@ def measure(policy: str, algo: str, steps: int, flat: bool, seed: int = 0,
     env = CrowdNavVecEnv(acfg.num_envs, sim, reward="crowdnav", seed=training_env_seed(seed))
     env, layout = wrap_flat(wrap_env_for_policy(VecMonitor(finite_action_space(env)), pcfg), flat)
     env = wrap_learner_env(env, acfg)
-    model = build_model(acfg, pcfg, env, seed=seed, obs_layout=layout)
+    model = build_model(acfg, pcfg, env, seed=seed, device=device, obs_layout=layout)
     model.set_logger(configure(None, []))
     upd = [0.0]
     train = model.train
@@ -74,13 +76,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--humans", type=int, default=20, help="crowd size (= max_human_num)")
     ap.add_argument("--quick", action="store_true", help="a quarter of --steps")
     ap.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (default 1)")
+    ap.add_argument("--device", default="cpu", help="torch device: cpu | cuda | auto (gpu_check.sh)")
     args = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(args.threads)
     steps = args.steps // 4 if args.quick else args.steps
+    from evonav.rl.model import resolve_device
+
+    device = resolve_device(args.device)
     print(f"flat vs dict observations: policy {args.policy}, algo {args.algo}, {args.humans} humans, "
-          f"{steps} env-steps x {args.repeats} per layout, seed 0, torch threads {args.threads}, "
+          f"{steps} env-steps x {args.repeats} per layout, seed 0, device {device}, torch threads {args.threads}, "
           f"cpus {os.cpu_count()}, load {os.getloadavg()[0]:.2f}")
     hdr = (f"{'rep':>3} {'layout':<6} {'env-steps/s':>12} {'per CPU-s':>10} {'wall s':>8} {'cpu s':>7} "
            f"{'update s':>9} {'rollout s':>10}")
@@ -89,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     res: dict[str, list[dict]] = {"dict": [], "flat": []}
     for rep in range(args.repeats):
         for name in ("dict", "flat"):
-            r = measure(args.policy, args.algo, steps, name == "flat", humans=args.humans)
+            r = measure(args.policy, args.algo, steps, name == "flat", humans=args.humans,
+                        device=device)
             res[name].append(r)
             print(f"{rep:>3} {name:<6} {r['sps']:>12,.0f} {r['cpu_sps']:>10,.0f} {r['wall']:>8.1f} "
                   f"{r['cpu']:>7.1f} {r['update']:>9.1f} {r['wall'] - r['update']:>10.1f}", flush=True)

@@ -9,7 +9,8 @@
 #    stage2.device = stage3.device = $DEVICE into out/gpu_check/ (its own params file; the
 #    repository's params.yaml and out/ folders are not touched);
 # 3. measures PPO training throughput (env-steps/s) at laptop and paper width on $DEVICE next to
-#    the same rows on the CPU in the same run (benchmarks/training_throughput.py --device).
+#    the same rows on the CPU in the same run (benchmarks/training_throughput.py --device);
+# 4. dict vs flat observations (the flat_obs option) on $DEVICE (benchmarks/flat_obs.py --quick).
 # Without CUDA everything runs on the CPU and says so (exit status 0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -68,3 +69,5 @@ if [ "$DEVICE" != cpu ]; then
 else
   "$PY" benchmarks/training_throughput.py --rows "$ROWS" --quick
 fi
+# the flat observation option (stage2/stage3 flat_obs): dict vs flat training throughput on $DEVICE
+"$PY" benchmarks/flat_obs.py --quick --device "$DEVICE"
