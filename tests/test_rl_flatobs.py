@@ -69,6 +69,8 @@ def test_flatten_unflatten_round_trip_matches_gymnasium(space: spaces.Dict) -> N
     assert all(np.array_equal(back[k], obs[k]) for k in obs)
     tb = lay.unflatten(th.as_tensor(x))  # the torch views the extractor uses
     assert all(th.equal(tb[k], th.as_tensor(obs[k])) for k in obs)
+    with pytest.raises(ValueError, match="spatial_edges"):  # e.g. another max_human_num
+        lay.flatten({**obs, "spatial_edges": obs["spatial_edges"][:, :10]})
     # float64 input is cast to float32 as gymnasium does
     x64 = lay.flatten({k: v.astype(np.float64) for k, v in obs.items()})
     assert x64.dtype == np.float32 and np.array_equal(x64, x)

@@ -144,8 +144,12 @@ class ObsLayout:
     def flatten(self, obs: Mapping[str, Any]) -> np.ndarray:
         """A batch of Dict observations (``n`` rows per key) -> ``(n, size)`` float32."""
         n = int(np.shape(obs[self.keys[0]])[0])
-        return np.concatenate([np.asarray(obs[k]).reshape(n, -1) for k in self.keys], axis=1,
-                              dtype=np.float32)
+        cols = [np.asarray(obs[k]).reshape(n, -1) for k in self.keys]
+        for k, c, m in zip(self.keys, cols, self.sizes):
+            if c.shape[1] != m:  # e.g. another max_human_num than the model was trained with
+                raise ValueError(f"observation {k!r} has {c.shape[1]} values per row; the flat "
+                                 f"layout expects {m}")
+        return np.concatenate(cols, axis=1, dtype=np.float32)
 
     def flatten_one(self, obs: Mapping[str, Any]) -> np.ndarray:
         """One Dict observation -> ``(size,)`` float32 (``gymnasium.spaces.flatten``)."""
