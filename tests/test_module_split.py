@@ -1,4 +1,4 @@
-"""The modules split out of ``rl.train`` and ``rewards.sandbox`` keep every old import path:
+"""The modules split out of ``rl.train``, ``rl.workers`` and ``rewards.sandbox`` keep every old import path:
 each name re-exported from its old module is the very object of its new home."""
 
 from __future__ import annotations
@@ -21,6 +21,20 @@ MOVED = {
         "evonav.rl.result": ["TrainResult", ("_set_failure", "set_failure")],
         "evonav.rl.confinement": ["TRAIN_FSIZE_MB", "TRAIN_BASE_MB",
                                   ("_confine", "confine_training")],
+    },
+    "evonav.rl.workers": {
+        "evonav.rl.tasks": ["TrainTask", "DEVICES", "INFRA_KINDS", "WALL_CLOCK_LIMIT",
+                            "infrastructure_failure", "checkpoint_path", "load_checkpoint",
+                            "save_checkpoint", ("_result_meta", "result_meta")],
+        "evonav.rl.isolated": ["MAX_RESULT_BYTES", ("_child_main", "child_main"),
+                               ("_warm_simulator", "warm_simulator"),
+                               ("_exit_description", "exit_description"), ("_Running", "Running"),
+                               ("_start", "start_process"), ("_kill", "kill_process"),
+                               ("_collect", "collect_result")],
+        "evonav.rl.local_pool": ["FORKSERVER_PRELOAD", ("_run_local", "run_local"),
+                                 ("_limits_or_default", "limits_or_default")],
+        "evonav.rl.ray_backend": ["ray_available", ("_run_ray", "run_ray"),
+                                  ("_ray_entry", "ray_entry")],
     },
     "evonav.rewards.sandbox": {
         "evonav.rewards.sandbox_limits": ["SandboxLimits", "apply_process_limits", "LimitReport"],
@@ -57,3 +71,19 @@ def test_worker_boot_points_at_the_project_root() -> None:
 
     assert Path(worker_proc._PKG_ROOT, "evonav", "rewards", "_worker.py").is_file()
     assert sandbox._PKG_ROOT == worker_proc._PKG_ROOT
+
+
+def test_worker_process_targets_resolve_by_module_path() -> None:
+    """What a worker process or Ray unpickles by module path (the process target, the Ray
+    entry, the task class) names its new home, and the forkserver preload list is unchanged."""
+    import pickle
+
+    from evonav.rl import isolated, local_pool, ray_backend, tasks, workers
+
+    for obj, home in ((workers._child_main, isolated), (workers._ray_entry, ray_backend),
+                      (workers.TrainTask, tasks)):
+        assert obj.__module__ == home.__name__
+        assert pickle.loads(pickle.dumps(obj)) is obj
+    assert local_pool.FORKSERVER_PRELOAD == (
+        "torch", "torch._dynamo", "stable_baselines3", "sb3_contrib", "evonav.rl.train",
+        "evonav.rl.policies", "evonav.sim.env")

@@ -1,7 +1,8 @@
 """RL for Stages II and III: policies (:mod:`.policies`), training with a candidate or built-in
 reward (:mod:`.train`, whose parts are :mod:`.reward_spec`, :mod:`.algo`, :mod:`.envs`,
 :mod:`.model`, :mod:`.curve`, :mod:`.result` and :mod:`.confinement`), evaluation of trained
-policies (:mod:`.evaluate`) and parallel execution (:mod:`.workers`).
+policies (:mod:`.evaluate`) and parallel execution (:mod:`.workers`, whose parts are
+:mod:`.tasks`, :mod:`.isolated`, :mod:`.local_pool` and :mod:`.ray_backend`).
 
 Names are imported lazily (``from evonav.rl import train_candidate`` works) so that
 ``import evonav.rl`` stays cheap and does not import torch.

@@ -13,7 +13,7 @@ file is simply not written. Kernels decorated only after confinement get
 ``numba.config.CACHE_DIR`` = the worker's own scratch folder, so their decoration finds a writable
 locator instead of raising "no locator available". Nothing outside the folders the confinement
 already allows becomes writable. The worker also imports and warms the simulator before
-confinement (:func:`evonav.rl.workers._warm_simulator`), so the common kernels come from (or
+confinement (:func:`evonav.rl.isolated.warm_simulator`), so the common kernels come from (or
 land in) the project's cache; this module only makes the rest harmless.
 """
 
