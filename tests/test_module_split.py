@@ -1,5 +1,6 @@
-"""The modules split out of ``rl.train``, ``rl.workers`` and ``rewards.sandbox`` keep every old import path:
-each name re-exported from its old module is the very object of its new home."""
+"""The modules split out of ``rl.train``, ``rl.workers``, ``rewards.sandbox``, ``sim.world`` and
+``sim.orca`` keep every old import path: each name re-exported from its old module is the very
+object of its new home."""
 
 from __future__ import annotations
 
@@ -44,6 +45,13 @@ MOVED = {
                                        ("_Deadline", "WorkerDeadline"),
                                        ("_signal_name", "signal_name"), "_BOOT", "_PKG_ROOT"],
     },
+    "evonav.sim.world": {
+        "evonav.sim.world_kernels": ["_move", "_goal_reached", "_observe_state", "_build_obs"],
+        "evonav.sim.record": ["RUNNING", "SUCCESS", "COLLISION", "TIMEOUT", "OUTCOME_NAMES"],
+    },
+    "evonav.sim.orca": {
+        "evonav.sim.orca_lp": ["RVO_EPSILON", "orca_velocity", "_det", "_lp1", "_lp2", "_lp3"],
+    },
 }
 CASES = [(old, new, n if isinstance(n, tuple) else (n, n))
          for old, homes in MOVED.items() for new, names in homes.items() for n in names]
@@ -59,7 +67,7 @@ def test_old_import_path_is_the_new_object(old: str, new: str, names: tuple[str,
 @pytest.mark.parametrize("old", sorted(MOVED))
 def test_public_names_still_importable(old: str) -> None:
     mod = importlib.import_module(old)
-    for name in mod.__all__:
+    for name in getattr(mod, "__all__", ()):
         assert hasattr(mod, name), name
 
 
@@ -87,3 +95,15 @@ def test_worker_process_targets_resolve_by_module_path() -> None:
     assert local_pool.FORKSERVER_PRELOAD == (
         "torch", "torch._dynamo", "stable_baselines3", "sb3_contrib", "evonav.rl.train",
         "evonav.rl.policies", "evonav.sim.env")
+
+
+def test_world_read_side_is_the_readout_mixin() -> None:
+    """``World`` keeps its read-side methods (from its base ``WorldReadout``) and stays the
+    class the simulator package exports."""
+    import evonav.sim
+    from evonav.sim.world import World
+    from evonav.sim.world_readout import WorldReadout
+
+    assert evonav.sim.World is World and issubclass(World, WorldReadout)
+    for name in ("done", "observe", "inst", "traj", "set_rewards", "episode_record"):
+        assert getattr(World, name) is getattr(WorldReadout, name), name

@@ -88,7 +88,8 @@ def warm_simulator(task: TrainTask) -> None:
 
         import numpy as np
 
-        for mod in ("orca", "policies", "rewards", "scenarios", "world"):  # every @njit module
+        for mod in ("orca", "orca_lp", "policies", "rewards", "scenarios", "world",
+                    "world_kernels"):  # every @njit module, and the world
             importlib.import_module(f"evonav.sim.{mod}")
 
         from evonav.rl.envs import resolve_sim_config

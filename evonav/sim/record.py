@@ -14,6 +14,10 @@ import numpy as np
 
 OUTCOMES = ("success", "collision", "timeout")
 
+#: Outcome codes of :attr:`evonav.sim.world.World.outcome` and their names (those of OUTCOMES).
+RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
+OUTCOME_NAMES = {SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
+
 
 @dataclass
 class EpisodeRecord:

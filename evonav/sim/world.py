@@ -18,163 +18,28 @@ One step (:meth:`World.step`), for every active env:
    numbers, see ``World._truth_rollout``); history rows t are written.
 The reward is not part of the world: :mod:`evonav.sim.rewards` evaluates it afterwards on the
 same (post-action) state.
+
+Parts: the numba kernels of the step and the observation are in :mod:`evonav.sim.world_kernels`,
+the read side (observation, reward-interface views, episode records) in
+:mod:`evonav.sim.world_readout` (:class:`~evonav.sim.world_readout.WorldReadout`, a base class of
+:class:`World`); the outcome codes in :mod:`evonav.sim.record`. Their names stay importable from
+here.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
-from numba import njit
-
-from evonav.rewards.interface import make_inst, make_traj
 
 from .config import SimConfig
 from .orca import orca_rollout_advance, orca_rollout_batch, orca_step_batch
-from .record import EpisodeRecord
+from .record import COLLISION, RUNNING, SUCCESS, TIMEOUT
+from .record import OUTCOME_NAMES  # noqa: F401 - importable from here (the old path)
 from .scenarios import EpisodeStream, goal_changes, initial_scene, sample_human
-
-#: Outcome codes in :attr:`World.outcome`.
-RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
-OUTCOME_NAMES = {SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
-
-
-@njit(cache=True)
-def _move(robot_pos, robot_vel, actions, v_max, human_pos, human_vel, new_vel, dt, active, t):
-    """Clip actions by norm, set velocities and integrate positions of active envs."""
-    b_n, h, _ = human_pos.shape
-    for b in range(b_n):
-        if not active[b]:
-            continue
-        ax = actions[b, 0]
-        ay = actions[b, 1]
-        n = np.sqrt(ax * ax + ay * ay)
-        if n > v_max:
-            ax = ax / n * v_max
-            ay = ay / n * v_max
-        robot_vel[b, 0] = ax
-        robot_vel[b, 1] = ay
-        robot_pos[b, 0] += ax * dt
-        robot_pos[b, 1] += ay * dt
-        for i in range(h):
-            human_vel[b, i, 0] = new_vel[b, i, 0]
-            human_vel[b, i, 1] = new_vel[b, i, 1]
-            human_pos[b, i, 0] += new_vel[b, i, 0] * dt
-            human_pos[b, i, 1] += new_vel[b, i, 1] * dt
-        t[b] += 1
-
-
-@njit(cache=True)
-def _goal_reached(human_pos, human_goal, human_radius, active, out):
-    """out[b, i] = ||g - p|| < r (CrowdNav++'s end-goal test). Returns any()."""
-    b_n, h, _ = human_pos.shape
-    anyr = False
-    for b in range(b_n):
-        for i in range(h):
-            r = False
-            if active[b]:
-                dx = human_goal[b, i, 0] - human_pos[b, i, 0]
-                dy = human_goal[b, i, 1] - human_pos[b, i, 1]
-                r = np.sqrt(dx * dx + dy * dy) < human_radius[b, i]
-            out[b, i] = r
-            anyr = anyr or r
-    return anyr
-
-
-@njit(cache=True)
-def _observe_state(robot_pos, robot_radius, human_pos, human_vel, human_radius, belief_vel,
-                   sensing_range, dt, lag, mask, visible, dmin, pred, nvis):
-    """Visibility (surface distance <= range), closest surface distance, const-vel predictions.
-
-    pred[b, i, k] = p_i + (k+1) dt v_i, with v the current velocity, or (lag) the velocity the
-    robot believed one step earlier (CrowdNav++'s ``prev_human_pos``); belief_vel is then updated
-    with the velocities of the visible humans."""
-    b_n, h, _ = human_pos.shape
-    k_n = pred.shape[2]
-    for b in range(b_n):
-        if not mask[b]:
-            continue
-        best = np.inf
-        cnt = 0
-        for i in range(h):
-            dx = human_pos[b, i, 0] - robot_pos[b, 0]
-            dy = human_pos[b, i, 1] - robot_pos[b, 1]
-            d = np.sqrt(dx * dx + dy * dy) - robot_radius - human_radius[b, i]
-            if d < best:
-                best = d
-            vis = d <= sensing_range
-            visible[b, i] = vis
-            if vis:
-                cnt += 1
-            if lag:
-                vx = belief_vel[b, i, 0]
-                vy = belief_vel[b, i, 1]
-            else:
-                vx = human_vel[b, i, 0]
-                vy = human_vel[b, i, 1]
-            for k in range(k_n):
-                pred[b, i, k, 0] = human_pos[b, i, 0] + (k + 1) * dt * vx
-                pred[b, i, k, 1] = human_pos[b, i, 1] + (k + 1) * dt * vy
-            if vis:
-                belief_vel[b, i, 0] = human_vel[b, i, 0]
-                belief_vel[b, i, 1] = human_vel[b, i, 1]
-        dmin[b] = best
-        nvis[b] = cnt
-
-
-@njit(cache=True)
-def _build_obs(env_ids, robot_pos, robot_vel, robot_goal, robot_radius, v_pref, theta,
-               human_pos, visible, pred, pad, robot_node, temporal, spatial, masks, detected):
-    """CrowdNav++ ``CrowdSimPred`` observation rows for ``env_ids`` (output row n = env_ids[n]).
-
-    spatial[n, r] = [p - x, p1 - x, ..., pK - x] of the r-th closest visible human (x = robot
-    position now), remaining rows = pad; masks[n, :nvis] = 1; detected = max(nvis, 1)."""
-    h = human_pos.shape[1]
-    k_n = pred.shape[2]
-    h_max = spatial.shape[1]
-    order = np.empty(h, np.int64)
-    dist = np.empty(h)
-    for n in range(env_ids.shape[0]):
-        b = env_ids[n]
-        rx = robot_pos[b, 0]
-        ry = robot_pos[b, 1]
-        robot_node[n, 0] = rx
-        robot_node[n, 1] = ry
-        robot_node[n, 2] = robot_radius
-        robot_node[n, 3] = robot_goal[b, 0]
-        robot_node[n, 4] = robot_goal[b, 1]
-        robot_node[n, 5] = v_pref
-        robot_node[n, 6] = theta
-        temporal[n, 0] = robot_vel[b, 0]
-        temporal[n, 1] = robot_vel[b, 1]
-        m = 0
-        for i in range(h):
-            if visible[b, i]:
-                dx = human_pos[b, i, 0] - rx
-                dy = human_pos[b, i, 1] - ry
-                d = np.sqrt(dx * dx + dy * dy)
-                k = m
-                while k > 0 and d < dist[k - 1]:
-                    dist[k] = dist[k - 1]
-                    order[k] = order[k - 1]
-                    k -= 1
-                dist[k] = d
-                order[k] = i
-                m += 1
-        for r in range(h_max):
-            if r < m:
-                i = order[r]
-                spatial[n, r, 0] = human_pos[b, i, 0] - rx
-                spatial[n, r, 1] = human_pos[b, i, 1] - ry
-                for k in range(k_n):
-                    spatial[n, r, 2 + 2 * k] = pred[b, i, k, 0] - rx
-                    spatial[n, r, 3 + 2 * k] = pred[b, i, k, 1] - ry
-                masks[n, r] = 1.0
-            else:
-                for c in range(spatial.shape[2]):
-                    spatial[n, r, c] = pad
-                masks[n, r] = 0.0
-        detected[n, 0] = max(m, 1)
+from .world_kernels import _build_obs  # noqa: F401 - importable from here (the old path)
+from .world_kernels import _goal_reached, _move, _observe_state
+from .world_readout import WorldReadout
 
 
 class _PolicyRngs:
@@ -190,8 +55,10 @@ class _PolicyRngs:
         return self._world.num_envs
 
 
-class World:
-    """B crowd-navigation episodes in lock step (no reward, no auto-reset: see the env).
+class World(WorldReadout):
+    """B crowd-navigation episodes in lock step (no reward, no auto-reset: see the env). The
+    read side (``done``, ``observe``, ``inst``, ``traj``, ``set_rewards``, ``episode_record``)
+    comes from :class:`~evonav.sim.world_readout.WorldReadout`.
 
     Args:
         config: the :class:`SimConfig`.
@@ -489,90 +356,3 @@ class World:
         out = np.where(self.dmin < 0.0, COLLISION, out)
         out = np.where(self.t >= self.max_steps, TIMEOUT, out)
         self.outcome[act] = out[act]
-
-    # ------------------------------------------------------------------ queries
-    @property
-    def done(self) -> np.ndarray:
-        """(B,) bool: the episode in this env has ended (outcome != running)."""
-        return self.outcome != RUNNING
-
-    def observe(self, env_ids: Sequence[int] | np.ndarray | None = None,
-                out: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-        """The CrowdNav++ observation of ``env_ids`` (default all), float32 arrays:
-        robot_node (n, 7), temporal_edges (n, 2), spatial_edges (n, H_max, 2(K+1)),
-        visible_masks (n, H_max), detected_human_num (n, 1)."""
-        cfg = self.config
-        ids = (np.arange(self.num_envs, dtype=np.int64) if env_ids is None
-               else np.asarray(env_ids, dtype=np.int64).reshape(-1))
-        n = ids.size
-        hm = cfg.max_human_num
-        if out is None:
-            out = {
-                "robot_node": np.empty((n, 7), np.float32),
-                "temporal_edges": np.empty((n, 2), np.float32),
-                "spatial_edges": np.empty((n, hm, 2 * (self.k + 1)), np.float32),
-                "visible_masks": np.empty((n, hm), np.float32),
-                "detected_human_num": np.empty((n, 1), np.float32),
-            }
-        _build_obs(ids, self.robot_pos, self.robot_vel, self.robot_goal, float(cfg.robot_radius),
-                   float(cfg.robot_v_pref), float(cfg.robot_theta), self.human_pos, self.visible,
-                   self.pred, float(cfg.pad_value), out["robot_node"], out["temporal_edges"],
-                   out["spatial_edges"], out["visible_masks"], out["detected_human_num"])
-        return dict(out)
-
-    def inst(self, env_id: int) -> Mapping[str, Any]:
-        """The reward interface's ``inst`` for env ``env_id`` now (read-only views, valid until
-        the next step). See :mod:`evonav.rewards.interface`."""
-        b = int(env_id)
-        cfg = self.config
-        t = int(self.t[b])
-        return make_inst(
-            robot_start=self.robot_start[b], robot_goal=self.robot_goal[b],
-            robot_radius=cfg.robot_radius, v_max=cfg.robot_v_pref,
-            goal_threshold=cfg.goal_threshold, dt=cfg.dt, step=t, time_limit=cfg.time_limit,
-            sensing_range=cfg.sensing_range, robot_velocity=self.robot_vel[b],
-            human_trajectories=self.hist_human_pos[b, : t + 1],
-            human_velocities=self.human_vel[b],
-            human_radii_history=self.hist_human_radius[b, : t + 1],
-            human_visible=self.visible[b], human_predictions=self.pred[b])
-
-    def traj(self, env_id: int) -> np.ndarray:
-        """Robot positions from reset to now, (t+1, 2), read-only view."""
-        b = int(env_id)
-        return make_traj(self.hist_robot_pos[b, : int(self.t[b]) + 1])
-
-    def set_rewards(self, rewards: np.ndarray) -> None:
-        """Store the rewards of the step just taken (row t) for recorded envs."""
-        if self.record:
-            ids = np.nonzero(self.active)[0]
-            self.hist_reward[ids, self.t[ids]] = np.asarray(rewards, dtype=np.float64)[ids]
-
-    def episode_record(self, env_id: int, policy: str = "",
-                       info: Mapping[str, Any] | None = None) -> EpisodeRecord:
-        """The finished (or current) episode of env ``env_id`` as an :class:`EpisodeRecord`
-        (copies). Needs ``record=True``."""
-        if not self.record:
-            raise RuntimeError("World was created with record=False; no episode histories kept")
-        b = int(env_id)
-        cfg = self.config
-        n = int(self.t[b]) + 1
-        code = int(self.outcome[b])
-        extra = {"num_respawns": int(self.num_respawns[b]),
-                 "num_goal_changes": int(self.num_goal_changes[b]),
-                 "timeout_time": cfg.time_limit - cfg.timeout_margin,
-                 "predictor": cfg.predictor, "const_vel_lag": cfg.const_vel_lag}
-        if info:
-            extra.update(info)
-        return EpisodeRecord(
-            seed=int(self.seeds[b]), setting=cfg.setting, dt=cfg.dt,
-            robot_radius=cfg.robot_radius, goal_threshold=cfg.goal_threshold,
-            v_max=cfg.robot_v_pref, sensing_range=cfg.sensing_range, time_limit=cfg.time_limit,
-            robot_start=self.robot_start[b].copy(), robot_goal=self.robot_goal[b].copy(),
-            robot_pos=self.hist_robot_pos[b, :n].copy(), robot_vel=self.hist_robot_vel[b, :n].copy(),
-            human_pos=self.hist_human_pos[b, :n].copy(), human_vel=self.hist_human_vel[b, :n].copy(),
-            human_radius=self.hist_human_radius[b, :n].copy(),
-            human_goal=self.hist_human_goal[b, :n].copy(), visible=self.hist_visible[b, :n].copy(),
-            pred=self.hist_pred[b, :n].copy(),
-            truth_future=None if self.hist_truth is None else self.hist_truth[b, :n].copy(),
-            rewards=self.hist_reward[b, :n].copy(),
-            outcome=OUTCOME_NAMES.get(code, "running"), policy=policy, info=extra)
