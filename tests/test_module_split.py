@@ -1,5 +1,5 @@
-"""The modules split out of ``rl.train``, ``rl.workers``, ``rewards.sandbox``, ``sim.world`` and
-``sim.orca`` keep every old import path: each name re-exported from its old module is the very
+"""The modules split out of ``rl.train``, ``rl.workers``, ``rl.protocol``, ``rewards.sandbox``,
+``sim.world`` and ``sim.orca`` keep every old import path: each name re-exported from its old module is the very
 object of its new home."""
 
 from __future__ import annotations
@@ -36,6 +36,12 @@ MOVED = {
                                  ("_limits_or_default", "limits_or_default")],
         "evonav.rl.ray_backend": ["ray_available", ("_run_ray", "run_ray"),
                                   ("_ray_entry", "ray_entry")],
+    },
+    "evonav.rl.protocol": {
+        "evonav.rl.protocol_plan": ["Method", "ProtocolConfig", "Run", "CODE_PACKAGES", "plan",
+                                    "run_key", "code_digest", "config_from_params",
+                                    "methods_from_params", "search_seeds",
+                                    ("_sim", "sim_overrides")],
     },
     "evonav.rewards.sandbox": {
         "evonav.rewards.sandbox_limits": ["SandboxLimits", "apply_process_limits", "LimitReport"],
