@@ -167,3 +167,16 @@ def test_stage_gif_and_bad_params(tmp_path):
     with pytest.raises(ValueError, match="unknown SimConfig keys"):
         st.run(bad, str(tmp_path / "bad"))
     assert not (tmp_path / "bad").exists()  # rejected before anything is written
+
+
+def test_summary_markdown_cells_are_the_frame_values():
+    """``summary.md``: header, rule, one pipe row per frame row; ints stay ints next to strings,
+    an all-numeric frame shows its common dtype (float), as DataFrame.values gives it."""
+    from evonav.stages.baselines_classical import _markdown
+
+    df = pd.DataFrame({"setting": ["random", "no_random"], "H": [20, 5],
+                       "SR [%]": ["90.00 ± 1.00", "n/a"]})
+    assert _markdown(df) == ("| setting | H | SR [%] |\n|---|---|---|\n"
+                             "| random | 20 | 90.00 ± 1.00 |\n| no_random | 5 | n/a |\n")
+    assert _markdown(pd.DataFrame({"H": [20], "x": [0.5]})) == "| H | x |\n|---|---|\n| 20.0 | 0.5 |\n"
+    assert _markdown(pd.DataFrame(columns=["a"])) == "| a |\n|---|\n"

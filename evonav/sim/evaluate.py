@@ -18,6 +18,7 @@ import pandas as pd
 from evonav.sim.manifest import SeedManifest, check_distinct
 from evonav.sim.metrics import INTRUSION_DIST, episodes_table, summarize
 from evonav.sim.record import EpisodeRecord
+from evonav.sim.rollout import DEFAULT_BATCH_SIZE
 
 
 @dataclass
@@ -54,7 +55,7 @@ def reset_starts(seeds: Sequence[int], sim_config: Any) -> list[np.ndarray]:
 
 
 def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_config: Any, *,
-                      policy_name: str | None = None, batch_size: int = 16,
+                      policy_name: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE,
                       crowdnav_compat: bool = False, intrusion_dist: float = INTRUSION_DIST,
                       keep_records: bool = False, chunk_size: int = 256,
                       on_record: Callable[[EpisodeRecord], None] | None = None,
@@ -96,26 +97,27 @@ def evaluate_episodes(policy: Any, seeds: SeedManifest | Sequence[int], sim_conf
 
 
 def evaluate_episode_groups(policy: Any, seeds: SeedManifest | Sequence[int],
-                            sim_configs: Sequence[Any], **kwargs: Any) -> list[Evaluation]:
+                            sim_configs: Sequence[Any], *, batch_size: int = DEFAULT_BATCH_SIZE,
+                            **kwargs: Any) -> list[Evaluation]:
     """:func:`evaluate_episodes` of the same seeds under several configs (e.g. crowd sizes),
     played in lock step (:func:`evonav.sim.rollout.run_episode_groups`): one
     :class:`Evaluation` per config, the same ones the separate calls give. With more than one
     config ``policy`` must act on observations only (``acts_on_observations``); keyword
-    arguments as :func:`evaluate_episodes` (no ``run_episodes``). Memory: the records of one
-    chunk of seeds under every config are held at once (``chunk_size`` x configs episodes)."""
+    arguments as :func:`evaluate_episodes` (no ``run_episodes``; ``batch_size`` defaults to
+    :data:`evonav.sim.rollout.DEFAULT_BATCH_SIZE` as there, and trained-policy evaluations pass
+    params ``eval.batch_size``). Memory: the records of one chunk of seeds under every config
+    are held at once (``chunk_size`` x configs episodes)."""
     from evonav.sim.rollout import run_episode_groups
 
-    bs = kwargs.get("batch_size", 16)
-
     def rollout(chunk: list[int], cfgs: list[Any]) -> list[list[EpisodeRecord]]:
-        return run_episode_groups(policy, [(chunk, c) for c in cfgs], batch_size=bs)
+        return run_episode_groups(policy, [(chunk, c) for c in cfgs], batch_size=batch_size)
 
-    return _evaluate(policy, seeds, list(sim_configs), rollout, **kwargs)
+    return _evaluate(policy, seeds, list(sim_configs), rollout, batch_size=batch_size, **kwargs)
 
 
 def _evaluate(policy: Any, seeds: SeedManifest | Sequence[int], sim_configs: list[Any],
               rollout: Callable[[list[int], list[Any]], list[list[EpisodeRecord]]], *,
-              policy_name: str | None = None, batch_size: int = 16,
+              policy_name: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE,
               crowdnav_compat: bool = False, intrusion_dist: float = INTRUSION_DIST,
               keep_records: bool = False, chunk_size: int = 256,
               on_record: Callable[[EpisodeRecord], None] | None = None) -> list[Evaluation]:

@@ -19,6 +19,12 @@ from .record import EpisodeRecord
 from .rewards import RewardFn, make_reward
 from .world import World
 
+#: Envs stepped together when the caller names no batch size (speed and memory only, never
+#: results); the one default of :func:`run_episodes`, :func:`run_episode_groups` and the
+#: :mod:`evonav.sim.evaluate` runners. Trained-policy evaluations pass params
+#: ``eval.batch_size`` instead (:data:`evonav.rl.evaluate.DEFAULT_BATCH_SIZE`).
+DEFAULT_BATCH_SIZE = 16
+
 
 class WorldGroup:
     """Several worlds seen as one batch of env slots by a policy that acts on observations only.
@@ -60,7 +66,7 @@ class WorldGroup:
 
 
 def run_episodes(policy: RobotPolicy | str, seeds: Sequence[int], config: SimConfig | None = None,
-                 batch_size: int = 16, record: bool = True,
+                 batch_size: int = DEFAULT_BATCH_SIZE, record: bool = True,
                  reward: RewardFn | Callable | str | None = None,
                  on_record: Callable[[EpisodeRecord], None] | None = None) -> list[EpisodeRecord]:
     """Play one episode per seed with ``policy`` and return their :class:`EpisodeRecord` s.
@@ -84,7 +90,8 @@ def run_episodes(policy: RobotPolicy | str, seeds: Sequence[int], config: SimCon
 
 
 def run_episode_groups(policy: RobotPolicy | str,
-                       groups: Sequence[tuple[Sequence[int], SimConfig]], batch_size: int = 16,
+                       groups: Sequence[tuple[Sequence[int], SimConfig]],
+                       batch_size: int = DEFAULT_BATCH_SIZE,
                        reward: RewardFn | Callable | str | None = None,
                        on_record: Callable[[EpisodeRecord], None] | None = None
                        ) -> list[list[EpisodeRecord]]:

@@ -38,6 +38,7 @@ from evonav.runrecord import start_run, write_json
 from evonav.sim.manifest import make_manifest
 from evonav.sim.metrics import flat_metrics, format_summary, summarize
 from evonav.sim.record import EpisodeRecord
+from evonav.sim.rollout import DEFAULT_BATCH_SIZE
 
 STAGE = "baselines_classical"
 DEFAULT_SETTINGS = ("random", "no_random")
@@ -95,7 +96,7 @@ def run(params: dict, outdir: str) -> dict:
     n_gif = int(_get(params, STAGE, "gifs", 0))
     settings = list(_get(params, STAGE, "settings", DEFAULT_SETTINGS))
     policy_names = list(_get(params, STAGE, "policies", DEFAULT_POLICIES))
-    batch_size = int(_get(params, STAGE, "batch_size", 16))
+    batch_size = int(_get(params, STAGE, "batch_size", DEFAULT_BATCH_SIZE))
     compat = bool(_get(params, STAGE, "crowdnav_compat", False))
     if n_ep < 1:
         raise ValueError(f"eval.episodes must be >= 1, got {n_ep}")
@@ -173,8 +174,9 @@ def frozen_agreement(episodes: pd.DataFrame) -> dict[str, float]:
 
 
 def _markdown(df: pd.DataFrame) -> str:
+    """``df`` as a pipe table: a header row, a ``---`` rule, one row per frame row (each cell
+    ``str`` of the value in the frame's common dtype, as ``DataFrame.values`` gives it)."""
     cols = [str(c) for c in df.columns]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for _, row in df.iterrows():
-        lines.append("| " + " | ".join(str(v) for v in row.tolist()) + " |")
+    lines += ["| " + " | ".join(map(str, row)) + " |" for row in df.values.tolist()]
     return "\n".join(lines) + "\n"
