@@ -34,24 +34,28 @@ import os
 from typing import Any, Callable, Literal, Mapping, Sequence
 
 from evonav import progress
-from evonav.rl.isolated import MAX_RESULT_BYTES
-from evonav.rl.isolated import Running as _Running
-from evonav.rl.isolated import child_main as _child_main
-from evonav.rl.isolated import collect_result as _collect
-from evonav.rl.isolated import exit_description as _exit_description
-from evonav.rl.isolated import kill_process as _kill
-from evonav.rl.isolated import start_process as _start
-from evonav.rl.isolated import warm_simulator as _warm_simulator
-from evonav.rl.local_pool import FORKSERVER_PRELOAD
-from evonav.rl.local_pool import limits_or_default as _limits_or_default
-from evonav.rl.local_pool import run_local as _run_local
-from evonav.rl.ray_backend import ray_available
-from evonav.rl.ray_backend import ray_entry as _ray_entry
-from evonav.rl.ray_backend import run_ray as _run_ray
+from evonav.rl.isolated import (MAX_RESULT_BYTES, Running, child_main, collect_result,
+                                exit_description, kill_process, start_process, warm_simulator)
+from evonav.rl.local_pool import FORKSERVER_PRELOAD, limits_or_default, run_local
+from evonav.rl.ray_backend import ray_available, ray_entry, run_ray
 from evonav.rl.tasks import (DEVICES, INFRA_KINDS, WALL_CLOCK_LIMIT, TrainTask, checkpoint_path,
-                             infrastructure_failure, load_checkpoint, save_checkpoint)
-from evonav.rl.tasks import result_meta as _result_meta
+                             infrastructure_failure, load_checkpoint, result_meta,
+                             save_checkpoint)
 from evonav.rl.train import EnvFactory, TrainResult
+
+# the names these had when they lived here (run_trainings calls the backends by these names)
+_result_meta = result_meta
+_child_main = child_main
+_warm_simulator = warm_simulator
+_exit_description = exit_description
+_Running = Running
+_start = start_process
+_kill = kill_process
+_collect = collect_result
+_limits_or_default = limits_or_default
+_run_local = run_local
+_run_ray = run_ray
+_ray_entry = ray_entry
 
 
 def run_isolated(task: TrainTask, *, limits: Any = None, torch_threads: int | None = 1,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+
 @njit(cache=True)
 def _move(robot_pos, robot_vel, actions, v_max, human_pos, human_vel, new_vel, dt, active, t):
     """Clip actions by norm, set velocities and integrate positions of active envs."""
