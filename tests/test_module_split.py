@@ -113,3 +113,17 @@ def test_world_read_side_is_the_readout_mixin() -> None:
     assert evonav.sim.World is World and issubclass(World, WorldReadout)
     for name in ("done", "observe", "inst", "traj", "set_rewards", "episode_record"):
         assert getattr(World, name) is getattr(WorldReadout, name), name
+
+
+def test_layer_moves_keep_old_paths() -> None:
+    """The reward state (moved to ``sim.state``) and the Stage I frames (moved to ``data.frames``)
+    are the same objects under their old import paths."""
+    from evonav.data import frames
+    from evonav.rewards import interface
+    from evonav.search import score1
+    from evonav.sim import state
+
+    for name in ("make_inst", "make_traj", "INST_FIELDS", "TRAJ_DOC", "FIELD_NAMES", "Field"):
+        assert getattr(interface, name) is getattr(state, name), name
+    for name in ("ScenarioFrames", "frames_from_episodes"):
+        assert getattr(score1, name) is getattr(frames, name), name

@@ -23,7 +23,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from evonav.search.score1 import ScenarioFrames, frames_from_episodes
+from evonav.data.frames import ScenarioFrames, frames_from_episodes
 from evonav.sim.record import OUTCOMES, EpisodeRecord
 
 FORMAT_VERSION = 1

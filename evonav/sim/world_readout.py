@@ -13,7 +13,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from evonav.rewards.interface import make_inst, make_traj
+from .state import make_inst, make_traj
 
 from .record import OUTCOME_NAMES, RUNNING, EpisodeRecord
 from .world_kernels import _build_obs
