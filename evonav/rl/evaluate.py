@@ -11,6 +11,10 @@ Other human counts: ``human_nums=(5, 10, 15, 20)`` evaluates the same seeds with
 ``SimConfig.human_num = H`` (``max_human_num`` stays the training value, so the observation shape
 the policy saw in training is kept).
 
+Precision: the policy always runs in float32 here, also a model trained with ``bf16`` autocast
+(saved in float32) and a model still training in bf16 (the in-training evaluation curve):
+:func:`evonav.rl.precision.full_precision` around every forward.
+
 Speed (``benchmarks/eval_speed.py``; the results are bit-identical to SB3's ``predict`` on
 every slot, ``tests/test_rl_evaluate_fast.py``): the evaluation runs with one torch thread
 (``torch_threads``; a second thread on a loaded 2-core machine made it 15-40x slower), a
@@ -31,6 +35,7 @@ import numpy as np
 import pandas as pd
 
 from evonav.rl.policies import HISTORY_KEY, ROBOT_FEATURES, PolicyConfig, get_policy_config
+from evonav.rl.precision import full_precision
 
 #: Default env slots stepped together by :func:`evaluate_model` (params ``eval.batch_size``):
 #: all 100 episodes of a laptop evaluation at one H in one batch.
@@ -169,7 +174,7 @@ class SB3RobotPolicy:
             x = th.as_tensor(np.asarray(v), device=p.device)
             return th.cat([x, x[:1].expand(pad, *x.shape[1:])], 0) if pad > 0 else x
 
-        with th.inference_mode():
+        with th.inference_mode(), full_precision(p):
             t = tensor(obs) if flat else {k: tensor(v) for k, v in obs.items()}
             feats = BasePolicy.extract_features(p, t, p.pi_features_extractor)
             mean = p.action_net(p.mlp_extractor.forward_actor(feats))
@@ -184,11 +189,13 @@ class SB3RobotPolicy:
         if self.direct:
             act = self.mean_action(o)
         elif self.cfg.recurrence in ("gru", "srnn"):
-            act, self._state = self.model.predict(o, state=self._state,
-                                                  episode_start=self._start.astype(np.float32),
-                                                  deterministic=self.deterministic)
+            with full_precision(self.model.policy):
+                act, self._state = self.model.predict(o, state=self._state,
+                                                      episode_start=self._start.astype(np.float32),
+                                                      deterministic=self.deterministic)
         else:
-            act, _ = self.model.predict(o, deterministic=self.deterministic)
+            with full_precision(self.model.policy):
+                act, _ = self.model.predict(o, deterministic=self.deterministic)
         self._start[:] = False
         return np.asarray(act, dtype=np.float64).reshape(n, 2)
 

@@ -141,6 +141,10 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
         self.temperature = float(h_max) / math.sqrt(w.rh_dim)
         self.core_robot = nn.Sequential(nn.Linear(w.robot_dim, w.core_in), nn.ReLU())
         self.core_attn = nn.Sequential(nn.Linear(w.spatial_dim, w.core_in), nn.ReLU())
+        #: lower-precision autocast dtype of the forward (``th.bfloat16``) or None (float32).
+        #: A plain attribute, not a parameter or a constructor argument: it is not saved with
+        #: the model (a saved model loads in float32); set by :mod:`evonav.rl.precision`.
+        self.autocast_dtype: th.dtype | None = None
 
     def _robot(self, obs: dict[str, th.Tensor]) -> th.Tensor:
         """Robot embedding ``(B, robot_dim)``."""
@@ -156,12 +160,18 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
 
     def forward(self, obs: dict[str, th.Tensor] | th.Tensor) -> th.Tensor:
         """``(B, 2 * core_in)`` features (the fast path unless ``impl="reference"``); a flat
-        ``(B, layout.size)`` tensor is sliced back into the Dict fields first."""
+        ``(B, layout.size)`` tensor is sliced back into the Dict fields first. With
+        :attr:`autocast_dtype` set, the forward runs under ``torch.autocast`` (linear layers and
+        matmuls in that dtype) and the features are returned as float32."""
         if self.layout is not None:
             obs = self.layout.unflatten(obs)
-        if self.impl == "reference":
-            return self.forward_reference(obs)
-        return self.forward_fast(obs)
+        run = self.forward_reference if self.impl == "reference" else self.forward_fast
+        if self.autocast_dtype is None:
+            return run(obs)
+        dev = obs["spatial_edges"].device.type
+        with th.autocast(device_type=dev, dtype=self.autocast_dtype):
+            out = run(obs)
+        return out.float()  # the heads, the loss and the optimizer stay float32
 
     def forward_fast(self, obs: dict[str, th.Tensor]) -> th.Tensor:
         """Same function as :meth:`forward_reference`, computed with less work.
@@ -190,7 +200,8 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
         dst = b_idx * lk + pos                                      # (N,) rows of B*L
         hum = self.human_embed(edges.reshape(b * h, d)[src])        # (N, attn_dim)
         valid = th.arange(lk, device=edges.device).unsqueeze(0) < counts.unsqueeze(1)  # (B, L)
-        neg = th.zeros((b, lk), dtype=hum.dtype, device=hum.device).masked_fill(~valid, -1e9)
+        # the mask bias in the input's dtype (float32 also under autocast: softmax in float32)
+        neg = th.zeros((b, lk), dtype=edges.dtype, device=hum.device).masked_fill(~valid, -1e9)
         if w.hh_attention:
             e, nh = w.attn_dim, w.n_heads
             dh = e // nh
@@ -212,10 +223,12 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
         spatial = self.spatial_linear(hum)                          # (N, spatial_dim)
         kh = self.rh_human(spatial)                                 # (N, rh)
         qr = self.rh_robot(robot)                                   # (B, rh)
-        s = (kh * qr[b_idx]).sum(1) * self.temperature              # (N,)
-        score = neg.reshape(-1).index_copy(0, dst, s).view(b, lk)
+        # the robot-human score in the input's dtype also under autocast (no-op casts without)
+        s = (kh.to(edges.dtype) * qr.to(edges.dtype)[b_idx]).sum(1) * self.temperature  # (N,)
+        score = neg.reshape(-1).index_copy(0, dst, s.to(neg.dtype)).view(b, lk)
         wts = th.softmax(score, dim=1).reshape(-1)[dst]             # (N,)
-        att = spatial.new_zeros(b, w.spatial_dim).index_add(0, b_idx, wts.unsqueeze(1) * spatial)
+        part = wts.unsqueeze(1) * spatial                           # (N, spatial_dim)
+        att = part.new_zeros(b, w.spatial_dim).index_add(0, b_idx, part)
         return th.cat([core_r, self.core_attn(att)], dim=1)
 
     def forward_reference(self, obs: dict[str, th.Tensor]) -> th.Tensor:

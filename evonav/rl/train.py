@@ -36,6 +36,7 @@ from evonav.rl.envs import (ACTION_BOUND, EnvFactory, default_env_factory, finit
                             wrap_learner_env)
 from evonav.rl.flatobs import layout_name, wrap_flat
 from evonav.rl.model import build_model, load_model, resolve_device
+from evonav.rl.precision import precision_of, set_bf16
 from evonav.rl.policies import PolicyConfig, get_policy_config, wrap_env_for_policy
 from evonav.rl.result import TrainResult, set_failure
 from evonav.rl.reward_spec import (RewardSpec, as_reward_spec, build_reward,
@@ -67,6 +68,7 @@ def train_candidate(
     process_limits: Any = None,
     callbacks: Sequence[Any] = (),
     flat_obs: bool = False,
+    bf16: bool = False,
 ) -> TrainResult:
     """Train a fresh policy for ``steps`` env-steps with the reward ``reward_spec``.
 
@@ -92,6 +94,11 @@ def train_candidate(
     :param flat_obs: train on flat float32 observations (:mod:`evonav.rl.flatobs`): a speed
         option, the same network and parameters; recorded as ``extra["obs_layout"]``
         ("dict" | "flat") and, when flat, in the saved model's extractor kwargs.
+    :param bf16: run the attention extractor under bf16 autocast in the rollout and the update
+        (:mod:`evonav.rl.precision`; changes the numbers, so it is part of run keys). Recorded
+        as ``extra["precision"]`` ("fp32" | "bf16-autocast"); the saved model is float32. For a
+        policy without the attention extractor (DS-RNN) the training stays float32 and
+        ``extra["bf16_skipped"]`` says why.
     :return: :class:`TrainResult`; a failing candidate gives ``ok=False`` and its ``failure``.
     :raises ValueError: on bad configuration (before any training starts).
     """
@@ -105,6 +112,8 @@ def train_candidate(
     pcfg = get_policy_config(policy_cfg)
     if acfg.algo != pcfg.algo:
         raise ValueError(f"algo {acfg.algo!r} does not match policy {pcfg.name!r} ({pcfg.algo!r})")
+    if not isinstance(bf16, bool):
+        raise ValueError(f"bf16 must be true or false, got {bf16!r}")
     steps = int(steps)
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
@@ -147,6 +156,9 @@ def train_candidate(
             result.extra["obs_layout"] = layout_name(layout)
             env = wrap_learner_env(env, acfg)
             model = build_model(acfg, pcfg, env, seed=int(seed), device=device, obs_layout=layout)
+            if bf16 and not set_bf16(model.policy, True):
+                result.extra["bf16_skipped"] = f"policy {pcfg.name!r} has no attention extractor"
+            result.extra["precision"] = precision_of(model.policy)
             model.set_logger(configure(str(outdir / "sb3"), list(log_formats)))
             from evonav.rl.components import component_callback
 
