@@ -61,6 +61,7 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   ray_address: null       # null = start a local Ray instance
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
+  bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
   timeout_s: 900
   revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 
@@ -80,6 +81,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   ray_address: null       # null = start a local Ray instance
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
+  bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
   timeout_s: 1800
   revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 

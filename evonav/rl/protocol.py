@@ -109,7 +109,9 @@ class ProtocolConfig:
     trainings and evaluations ("cpu" | "cuda" | "auto"; not part of the cache key); cache_dir:
     the run cache; preset: params preset name (recorded in every row); flat_obs: train on flat
     observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
-    the cache key).
+    the cache key); bf16: bf16 autocast of the attention extractor in training
+    (:mod:`evonav.rl.precision`; changes the trained weights, so part of the cache key when true
+    for a policy it applies to).
     """
 
     train_seeds: tuple[int, ...]
@@ -129,6 +131,7 @@ class ProtocolConfig:
     cache_dir: str = "runs/final_eval"
     preset: str = "?"
     flat_obs: bool = False
+    bf16: bool = False
 
     def __post_init__(self) -> None:
         if not self.train_seeds or len(set(self.train_seeds)) != len(self.train_seeds):
@@ -170,11 +173,14 @@ def run_key(cfg: ProtocolConfig, reward_digest: str, method: Method, setting: st
             code: str) -> str:
     """Cache key of one training + evaluation (16 hex)."""
     from evonav.rl.policies import get_policy_config
+    from evonav.rl.precision import bf16_applies
 
-    blob = {"reward": reward_digest, "policy": get_policy_config(method.policy).to_dict(),
+    blob: dict[str, Any] = {"reward": reward_digest, "policy": get_policy_config(method.policy).to_dict(),
             "recipe": cfg.recipe(method), "setting": setting, "seed": int(seed),
             "sim": dict(cfg.sim), "eval": {"episodes": cfg.episodes, "H": list(cfg.human_nums)},
             "limits": dict(cfg.limits), "code": code}
+    if cfg.bf16 and bf16_applies(method.policy):  # absent when off: keys as before the option
+        blob["bf16"] = True
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=repr).encode()).hexdigest()[:16]
 
 
@@ -216,6 +222,7 @@ def _sim(cfg: ProtocolConfig, setting: str, human_num: int | None = None) -> dic
 
 
 def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None]) -> dict[str, Any]:
+    from evonav.rl.precision import bf16_applies
     from evonav.rl.workers import TrainTask, infrastructure_failure, run_trainings
 
     tasks = [TrainTask(task_id=r.task_id, reward={**r.reward, "limits": dict(cfg.limits) or None},
@@ -223,7 +230,8 @@ def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None])
                        sim=_sim(cfg, r.setting, cfg.train_human_num),
                        steps=cfg.steps_for(r.method),
                        seed=r.seed, outdir=str(r.folder / "train"), device=cfg.device,
-                       flat_obs=bool(cfg.flat_obs))
+                       flat_obs=bool(cfg.flat_obs),
+                       bf16=bool(cfg.bf16) and bf16_applies(r.method.policy))
              for r in runs]
     if tasks:
         log(f"final_eval: {len(tasks)} trainings to run or resume ({cfg.workers} workers)")
@@ -338,6 +346,7 @@ def run_protocol(cfg: ProtocolConfig, methods: Sequence[Method], settings: Seque
                 "train_steps": cfg.steps_for(r.method), "train_human_num": int(cfg.train_human_num),
                 "env_steps": tr.get("env_steps"), "train_wall_s": tr.get("wall_s"),
                 "train_cpu_s": tr.get("cpu_s"), "train_gpu_s": tr.get("gpu_s", 0.0),
+                "precision": (tr.get("extra") or {}).get("precision", "fp32"),
                 "preset": cfg.preset, "run_key": r.key,
                 "run_folder": str(folder),
             })
@@ -400,7 +409,7 @@ def search_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
 def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
     """``final_eval`` group on top of the recipe group it names (``recipe: stage3``): null
     entries take the recipe's ``train_steps``, ``algo``, ``human_num`` (training crowd),
-    ``human_nums``, ``timeout_s``, ``device`` and ``flat_obs``; ``episodes`` null = ``eval.episodes``,
+    ``human_nums``, ``timeout_s``, ``device``, ``flat_obs`` and ``bf16``; ``episodes`` null = ``eval.episodes``,
     the evaluation batch is ``eval.batch_size``; the
     sandbox limits are the top-level ``sandbox`` group under ``final_eval.sandbox``."""
     fe = dict(params["final_eval"])
@@ -423,12 +432,14 @@ def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
         limits={**(params.get("sandbox") or {}), **(fe.get("sandbox") or {})},
         eval_batch_size=int(ev.get("batch_size") or 128),
         device=str(pick("device", default="cpu")), cache_dir=str(fe.get("cache_dir", "runs/final_eval")),
-        preset=str(params.get("preset", "?")), flat_obs=_flag(pick("flat_obs", default=False)))
+        preset=str(params.get("preset", "?")),
+        flat_obs=_flag(pick("flat_obs", default=False), "flat_obs"),
+        bf16=_flag(pick("bf16", default=False), "bf16"))
 
 
-def _flag(v: Any) -> bool:
+def _flag(v: Any, name: str) -> bool:
     if not isinstance(v, bool):
-        raise ValueError(f"flat_obs must be true or false, got {v!r}")
+        raise ValueError(f"{name} must be true or false, got {v!r}")
     return v
 
 

@@ -73,6 +73,8 @@ class TrainTask:
         device: torch device of the training, "cpu" | "cuda" | "auto" (an explicit
             ``options["device"]`` wins). On the Ray backend with GPUs, "cpu" becomes "auto".
         flat_obs: train on flat observations (:mod:`evonav.rl.flatobs`; speed only).
+        bf16: bf16 autocast of the attention extractor (:mod:`evonav.rl.precision`; changes
+            the numbers: part of the fingerprint when true).
     """
 
     task_id: str
@@ -86,10 +88,12 @@ class TrainTask:
     options: Mapping[str, Any] = field(default_factory=dict)
     device: str = "cpu"
     flat_obs: bool = False
+    bf16: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.flat_obs, bool):
-            raise ValueError(f"TrainTask.flat_obs must be true or false, got {self.flat_obs!r}")
+        for k in ("flat_obs", "bf16"):
+            if not isinstance(getattr(self, k), bool):
+                raise ValueError(f"TrainTask.{k} must be true or false, got {getattr(self, k)!r}")
         if self.device not in DEVICES:
             raise ValueError(f"TrainTask.device must be one of {DEVICES}, got {self.device!r}")
         if not isinstance(self.task_id, str) or not _ID_RE.match(self.task_id):
@@ -103,8 +107,8 @@ class TrainTask:
 
     def train_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``train_candidate`` beyond the positional ones."""
-        flat = {"flat_obs": True} if self.flat_obs else {}
-        return {"device": self.device, **flat, **dict(self.options)}
+        flags = {k: True for k in ("flat_obs", "bf16") if getattr(self, k)}
+        return {"device": self.device, **flags, **dict(self.options)}
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -114,13 +118,14 @@ class TrainTask:
 
     def fingerprint(self) -> str:
         """SHA-256 of the task's full content (a changed task never reuses an old checkpoint).
-        The default device ("cpu") and ``flat_obs`` false are left out, so checkpoints from before
-        those fields still match."""
+        The default device ("cpu"), ``flat_obs`` false and ``bf16`` false are left out, so
+        checkpoints from before those fields still match."""
         d = self.to_dict()
         if d.get("device") == "cpu":
             d.pop("device")
-        if not d.get("flat_obs"):
-            d.pop("flat_obs", None)
+        for k in ("flat_obs", "bf16"):
+            if not d.get(k):
+                d.pop(k, None)
         blob = json.dumps(d, sort_keys=True, default=repr)
         return hashlib.sha256(blob.encode()).hexdigest()
 

@@ -66,7 +66,8 @@ class RefineConfig:
     the fingerprint); eval_batch_size: env slots stepped together in an evaluation (params
     ``eval.batch_size``; speed only, not part of the fingerprint); flat_obs: train on flat
     observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
-    the fingerprint).
+    the fingerprint); bf16: bf16 autocast of the attention extractor in training
+    (:mod:`evonav.rl.precision`; changes results: in the fingerprint when true).
     """
 
     stage: str = "stage2"
@@ -91,6 +92,7 @@ class RefineConfig:
     device: str = "cpu"
     eval_batch_size: int = 128
     flat_obs: bool = False
+    bf16: bool = False
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or self.train_steps < 1 or self.eval_episodes < 1:
@@ -106,7 +108,17 @@ class RefineConfig:
         for k in ("workers", "backend", "ray_address", "ray_num_cpus", "device", "eval_batch_size",
                   "flat_obs"):
             d.pop(k)
+        if not self.train_bf16:  # absent when off: fingerprints as before the option
+            d.pop("bf16")
         return json.loads(json.dumps(d, default=repr))
+
+    @property
+    def train_bf16(self) -> bool:
+        """Whether the trainings run with bf16 autocast (on, and the policy has the attention
+        extractor: :func:`evonav.rl.precision.bf16_applies`)."""
+        from evonav.rl.precision import bf16_applies
+
+        return bool(self.bf16) and bf16_applies(self.policy)
 
 
 def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, policy: str,
@@ -131,7 +143,7 @@ def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, polic
                         backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
                         revert_z=float(s.get("revert_z", 1.0)),
                         device=str(s.get("device", "cpu")),
-                        flat_obs=_flag(s, "flat_obs", stage),
+                        flat_obs=_flag(s, "flat_obs", stage), bf16=_flag(s, "bf16", stage),
                         eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
                         seed=int(params.get("seed", 0)))
 

@@ -51,7 +51,9 @@ class TrainingConfig:
     parallel trainings; timeout_s: per training; limits: sandbox limits; seed: root seed;
     eval_batch_size: env slots stepped together in an evaluation (params ``eval.batch_size``;
     speed only, not part of the fingerprint); flat_obs: train on flat observations
-    (``stage3.flat_obs``, :mod:`evonav.rl.flatobs`; speed only, not part of the fingerprint).
+    (``stage3.flat_obs``, :mod:`evonav.rl.flatobs`; speed only, not part of the fingerprint);
+    bf16: bf16 autocast of the attention extractor (``stage3.bf16``, :mod:`evonav.rl.precision`;
+    changes results: in the fingerprint when true).
     """
 
     stage: str = "eureka"
@@ -70,12 +72,22 @@ class TrainingConfig:
     ray_address: str | None = None
     eval_batch_size: int = 128
     flat_obs: bool = False
+    bf16: bool = False
 
     def fingerprint(self) -> dict[str, Any]:
         d = asdict(self)
         for k in ("workers", "backend", "ray_address", "eval_batch_size", "flat_obs"):
             d.pop(k)
+        if not self.train_bf16:  # absent when off: fingerprints as before the option
+            d.pop("bf16")
         return json.loads(json.dumps(d, default=repr))
+
+    @property
+    def train_bf16(self) -> bool:
+        """bf16 on and the policy has the attention extractor (:mod:`evonav.rl.precision`)."""
+        from evonav.rl.precision import bf16_applies
+
+        return bool(self.bf16) and bf16_applies(self.policy)
 
     def sim_dict(self) -> dict[str, Any]:
         return {**self.sim, "setting": self.setting, "human_num": int(self.human_num)}
@@ -95,7 +107,14 @@ def training_config(params: Mapping[str, Any], stage: str, setting: str) -> Trai
                           seed=int(params.get("seed", 0)), backend=r["backend"] or "process",
                           ray_address=r["ray_address"],
                           eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
-                          flat_obs=bool(s3.get("flat_obs", False)))
+                          flat_obs=bool(s3.get("flat_obs", False)), bf16=_bf16(s3))
+
+
+def _bf16(s3: Mapping[str, Any]) -> bool:
+    v = s3.get("bf16", False)
+    if not isinstance(v, bool):
+        raise ValueError(f"stage3.bf16 must be true or false, got {v!r}")
+    return v
 
 
 # ----------------------------------------------------------------------------- candidates
@@ -148,7 +167,8 @@ def train_all(cfg: TrainingConfig, cands: Sequence[tuple[str, str]], round_dir: 
                                "limits": cfg.limits or None, "components": TERMS_FUNC},
                        algo=cfg.algo, policy=cfg.policy, sim=cfg.sim_dict(),
                        steps=int(cfg.train_steps), seed=int(s),
-                       outdir=str(round_dir / cid / f"seed{s}"), flat_obs=bool(cfg.flat_obs))
+                       outdir=str(round_dir / cid / f"seed{s}"), flat_obs=bool(cfg.flat_obs),
+                       bf16=cfg.train_bf16)
              for cid, src in cands for s in cfg.train_seeds]
     if not tasks:
         return {}

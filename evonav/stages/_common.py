@@ -20,15 +20,28 @@ RESULT_NEUTRAL: dict[str, tuple[str, ...]] = {
     "stage3": ("workers", "backend", "ray_address", "flat_obs"),
 }
 
+#: Params whose default leaves results as they were before the param existed: left out of the
+#: fingerprint at that value only (another value changes results, and the fingerprint).
+DEFAULT_NEUTRAL: dict[str, dict[str, Any]] = {
+    "stage2": {"bf16": False},
+    "stage3": {"bf16": False},
+}
+
+
+def _at_default(group: str, key: str, value: Any) -> bool:
+    d = DEFAULT_NEUTRAL.get(group, {})
+    return key in d and type(value) is type(d[key]) and value == d[key]
+
 
 def fingerprint(params: Mapping[str, Any], groups: Iterable[str], files: Iterable[Path] = ()) -> str:
-    """Hash of the named params groups (less their :data:`RESULT_NEUTRAL` keys) plus the bytes
-    of input files."""
+    """Hash of the named params groups (less their :data:`RESULT_NEUTRAL` keys and the
+    :data:`DEFAULT_NEUTRAL` keys at their default) plus the bytes of input files."""
     picked = {}
     for g in groups:
         v = params.get(g)
         if isinstance(v, Mapping):
-            v = {k: x for k, x in v.items() if k not in RESULT_NEUTRAL.get(g, ())}
+            v = {k: x for k, x in v.items()
+                 if k not in RESULT_NEUTRAL.get(g, ()) and not _at_default(g, k, x)}
         picked[g] = v
     h = hashlib.sha256(json.dumps(picked, sort_keys=True, default=repr).encode())
     for f in files:
