@@ -28,8 +28,9 @@ import time
 
 
 def measure(policy: str, algo: str, steps: int, flat: bool, seed: int = 0,
-            humans: int = 20, device: str = "cpu") -> dict[str, float | object]:
-    """One timed ``learn``: env-steps/s, wall s, update s, steps and the final state dict."""
+            humans: int = 20, device: str = "cpu", bf16: bool = False) -> dict[str, float | object]:
+    """One timed ``learn``: env-steps/s, wall s, update s, steps and the final state dict
+    (``bf16``: the attention extractor under bf16 autocast, :mod:`evonav.rl.precision`)."""
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -46,6 +47,10 @@ def measure(policy: str, algo: str, steps: int, flat: bool, seed: int = 0,
     env, layout = wrap_flat(wrap_env_for_policy(VecMonitor(finite_action_space(env)), pcfg), flat)
     env = wrap_learner_env(env, acfg)
     model = build_model(acfg, pcfg, env, seed=seed, device=device, obs_layout=layout)
+    if bf16:
+        from evonav.rl.precision import set_bf16
+
+        set_bf16(model.policy, True)
     model.set_logger(configure(None, []))
     upd = [0.0]
     train = model.train

@@ -41,9 +41,10 @@ def sim_config(humans: int) -> object:
 
 
 def run_one(algo: object, policy: object, humans: int, steps: int, seed: int, every: int,
-            episodes: int, outdir: Path, verbose: bool = True, save_model: str | None = None
-            ) -> dict:
-    """Train one policy with periodic deterministic evaluation; return the record."""
+            episodes: int, outdir: Path, verbose: bool = True, save_model: str | None = None,
+            bf16: bool = False) -> dict:
+    """Train one policy with periodic deterministic evaluation (always float32); return the
+    record. ``bf16``: train with the attention extractor under bf16 autocast."""
     import tempfile
 
     from evonav.rl.monitor import make_eval_callback
@@ -58,7 +59,7 @@ def run_one(algo: object, policy: object, humans: int, steps: int, seed: int, ev
     cb = make_eval_callback(seeds, sim, pcfg, every, verbose=verbose)
     with tempfile.TemporaryDirectory(prefix="evonav-learn-", dir=os.environ.get("TMPDIR")) as tmp:
         res = train_candidate("crowdnav", acfg, pcfg, sim, steps, seed, tmp, callbacks=[cb],
-                              save_model=save_model is not None, log_formats=("csv",))
+                              save_model=save_model is not None, log_formats=("csv",), bf16=bf16)
         diag = _sb3_diag(Path(tmp) / "sb3" / "progress.csv")
         if save_model is not None and res.model_path:
             import shutil
@@ -67,7 +68,7 @@ def run_one(algo: object, policy: object, humans: int, steps: int, seed: int, ev
     return {"humans": humans, "seed": seed, "steps": steps, "every": every,
             "episodes": episodes, "algo": acfg.to_dict(), "policy": pcfg.to_dict(),
             "wall_s": res.wall_s, "env_steps": res.env_steps, "rows": cb.rows, "sb3": diag,
-            "train_curve": res.curve}
+            "train_curve": res.curve, "precision": res.extra.get("precision", "fp32")}
 
 
 def _sb3_diag(path: Path) -> list[dict]:
@@ -195,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from-log", default=None,
                     help="with --table-only: also take runs without a JSON from this progress log")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--bf16", action="store_true",
+                    help="train with bf16 autocast of the extractor (use another --tag; "
+                         "benchmarks/bf16.py --learning runs fp32 and bf16 side by side)")
     ap.add_argument("--save-models", action="store_true",
                     help="keep each run's final model as <out>/<tag>_H<H>_s<seed>.zip")
     args = ap.parse_args(argv)
@@ -220,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
                 t = time.perf_counter()
                 rec = run_one(algo, policy, h, steps, s, args.every, args.episodes, outdir,
                               verbose=not args.quiet,
-                              save_model=str(path.with_suffix(".zip")) if args.save_models else None)
+                              save_model=str(path.with_suffix(".zip")) if args.save_models else None,
+                              bf16=args.bf16)
                 rec["total_wall_s"] = round(time.perf_counter() - t, 1)
                 tmp = path.with_suffix(".tmp")
                 tmp.write_text(json.dumps(rec))
