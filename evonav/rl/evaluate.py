@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from evonav.rl.policies import HISTORY_KEY, ROBOT_FEATURES, PolicyConfig, get_policy_config
-from evonav.rl.precision import full_precision
+from evonav.rl.precision import autocast_modules, full_precision
 
 #: Default env slots stepped together by :func:`evaluate_model` (params ``eval.batch_size``):
 #: all 100 episodes of a laptop evaluation at one H in one batch.
@@ -96,6 +96,9 @@ class SB3RobotPolicy:
 
         #: flat-observation layout of a model trained with ``flat_obs`` (None: Dict observations)
         self.layout = model_layout(model)
+        #: the policy's autocast-capable modules; every forward here runs with them in float32
+        pol = getattr(model, "policy", None)
+        self._amp = autocast_modules(pol) if pol is not None else []
         self._n = 0
         self._start = np.zeros(0, bool)
         self._state: Any = None
@@ -174,7 +177,7 @@ class SB3RobotPolicy:
             x = th.as_tensor(np.asarray(v), device=p.device)
             return th.cat([x, x[:1].expand(pad, *x.shape[1:])], 0) if pad > 0 else x
 
-        with th.inference_mode(), full_precision(p):
+        with th.inference_mode(), full_precision(self._amp):
             t = tensor(obs) if flat else {k: tensor(v) for k, v in obs.items()}
             feats = BasePolicy.extract_features(p, t, p.pi_features_extractor)
             mean = p.action_net(p.mlp_extractor.forward_actor(feats))
@@ -189,12 +192,12 @@ class SB3RobotPolicy:
         if self.direct:
             act = self.mean_action(o)
         elif self.cfg.recurrence in ("gru", "srnn"):
-            with full_precision(self.model.policy):
+            with full_precision(self._amp):
                 act, self._state = self.model.predict(o, state=self._state,
                                                       episode_start=self._start.astype(np.float32),
                                                       deterministic=self.deterministic)
         else:
-            with full_precision(self.model.policy):
+            with full_precision(self._amp):
                 act, _ = self.model.predict(o, deterministic=self.deterministic)
         self._start[:] = False
         return np.asarray(act, dtype=np.float64).reshape(n, 2)

@@ -63,8 +63,10 @@ def precision_of(policy: Any) -> str:
 @contextmanager
 def full_precision(policy: Any) -> Iterator[None]:
     """Run ``policy`` in float32 inside the block (autocast off), then restore each module's
-    setting (also on an exception)."""
-    mods = [(m, m.autocast_dtype) for m in autocast_modules(policy)]
+    setting (also on an exception). ``policy``: a module, or the list :func:`autocast_modules`
+    gave for it (saves the walk over the modules on every call)."""
+    found = policy if isinstance(policy, list) else autocast_modules(policy)
+    mods = [(m, m.autocast_dtype) for m in found]
     if not any(d is not None for _, d in mods):
         yield
         return
