@@ -6,6 +6,7 @@ a side-by-side learning comparison.
     .venv/bin/python benchmarks/bf16.py --quick            # a quarter of the steps (~3 min idle)
     .venv/bin/python benchmarks/bf16.py --extractor-only   # extractor forward + backward (~20 s)
     .venv/bin/python benchmarks/bf16.py --learning --width laptop --steps 300000 --seeds 0,1
+    .venv/bin/python benchmarks/bf16.py --learning --precisions bf16 ...  # one precision per process
     .venv/bin/python benchmarks/bf16.py --learning --table-only
 
 Throughput: every measurement builds a fresh model on ``CrowdNavVecEnv`` (20 humans, CrowdNav++
@@ -85,10 +86,11 @@ def throughput(widths: list[str], quick: bool, repeats: int, device: str) -> Non
               f"rollout s {roll['fp32']:.1f} / {roll['bf16']:.1f}")
 
 
-def extractor_only(reps: int = 10) -> None:
+def extractor_only(device: str = "cpu", reps: int = 10) -> None:
     """Forward + backward of the extractor alone, fp32 vs bf16 autocast, same weights and batch:
     the update's minibatch (256 rows) and the rollout's batch (16 rows, forward only, no grad),
-    20 human rows each detected with probability 0.3."""
+    20 human rows each detected with probability 0.3. CPU time per call on the CPU (one thread,
+    robust to other processes), wall time with CUDA synchronisation on a GPU."""
     import torch as th
 
     from gymnasium import spaces
@@ -106,15 +108,25 @@ def extractor_only(reps: int = 10) -> None:
         g = th.Generator().manual_seed(0)
         m = th.sort((th.rand(n, 20, generator=g) < 0.3).float(), 1, descending=True).values
         e = th.where(m[..., None] > 0, th.randn(n, 20, 12, generator=g) * 3, th.tensor(15.0))
-        return {"robot_node": th.randn(n, 7, generator=g), "temporal_edges": th.randn(n, 2, generator=g),
-                "robot_history": th.randn(n, 36, generator=g), "spatial_edges": e,
-                "visible_masks": m, "detected_human_num": m.sum(1, keepdim=True)}
+        d = {"robot_node": th.randn(n, 7, generator=g), "temporal_edges": th.randn(n, 2, generator=g),
+             "robot_history": th.randn(n, 36, generator=g), "spatial_edges": e,
+             "visible_masks": m, "detected_human_num": m.sum(1, keepdim=True)}
+        return {k: v.to(device) for k, v in d.items()}
 
-    print("\nextractor alone (fast path), 30 % of 20 rows detected, CPU ms per call")
+    cuda = device.startswith("cuda")
+
+    def clock() -> float:
+        if cuda:
+            th.cuda.synchronize()
+            return time.perf_counter()
+        return time.process_time()  # CPU time: one thread, robust to other processes
+
+    print(f"\nextractor alone (fast path) on {device}, 30 % of 20 rows detected, "
+          f"{'wall' if cuda else 'CPU'} ms per call")
     print(f"{'width':<7} {'call':<22} {'fp32 ms':>8} {'bf16 ms':>8} {'fp32/bf16':>10}")
     for name, w in (("laptop", LAPTOP_WIDTHS), ("paper", PAPER_WIDTHS)):
         th.manual_seed(0)
-        ex = CrowdAttnExtractor(space, w)
+        ex = CrowdAttnExtractor(space, w).to(device)
         for label, n, grad in (("update fwd+bwd, 256", 256, True), ("rollout fwd, 16", 16, False)):
             obs = batch(n)
             ms = {}
@@ -130,10 +142,10 @@ def extractor_only(reps: int = 10) -> None:
                 for _ in range(3):
                     call()
                 k = max(2, reps // 2) if name == "paper" and grad else reps * 5
-                t = time.process_time()  # CPU time: one thread, robust to other processes
+                t = clock()
                 for _ in range(k):
                     call()
-                ms[prec] = (time.process_time() - t) / k * 1e3
+                ms[prec] = (clock() - t) / k * 1e3
             print(f"{name:<7} {label:<22} {ms['fp32']:>8.2f} {ms['bf16']:>8.2f} "
                   f"{ms['fp32'] / ms['bf16']:>9.2f}x", flush=True)
         ex.autocast_dtype = None
@@ -148,7 +160,7 @@ def learning(args: argparse.Namespace) -> None:
     seeds = [int(x) for x in args.seeds.split(",")]
     if not args.table_only:
         for s in seeds:
-            for prec in ("fp32", "bf16"):
+            for prec in [x.strip() for x in args.precisions.split(",")]:
                 path = outdir / f"{prec}_{args.width}_{args.algo}_H{args.humans}_s{s}.json"
                 if path.exists():
                     continue
@@ -226,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=50_000, help="--learning env-steps between evaluations")
     ap.add_argument("--episodes", type=int, default=50, help="--learning val scenarios per evaluation")
     ap.add_argument("--out", default="out/benchmarks/bf16_learning")
+    ap.add_argument("--precisions", default="fp32,bf16",
+                    help="--learning: which to train (e.g. 'bf16' in a second process, one per core)")
     ap.add_argument("--table-only", action="store_true", help="--learning: reprint from records")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
@@ -238,9 +252,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bf16 vs fp32: device {device}, torch {torch.__version__}, threads {args.threads}, cpus "
           f"{os.cpu_count()}, load {os.getloadavg()[0]:.2f}")
     if args.learning:
+        bad = set(x.strip() for x in args.precisions.split(",")) - {"fp32", "bf16"}
+        if bad:
+            print(f"unknown precisions {sorted(bad)}; choose from fp32, bf16", file=sys.stderr)
+            return 2
         learning(args)
     elif args.extractor_only:
-        extractor_only()
+        extractor_only(device)
     else:
         widths = [w.strip() for w in args.widths.split(",")]
         bad = [w for w in widths if w not in WIDTHS]
@@ -249,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         throughput(widths, args.quick, args.repeats, device)
         if args.extractor:
-            extractor_only()
+            extractor_only(device)
     print(f"load at end {os.getloadavg()[0]:.2f} (shared machine: compare within one run)")
     return 0
 

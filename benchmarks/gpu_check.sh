@@ -10,7 +10,8 @@
 #    repository's params.yaml and out/ folders are not touched);
 # 3. measures PPO training throughput (env-steps/s) at laptop and paper width on $DEVICE next to
 #    the same rows on the CPU in the same run (benchmarks/training_throughput.py --device);
-# 4. dict vs flat observations (the flat_obs option) on $DEVICE (benchmarks/flat_obs.py --quick).
+# 4. dict vs flat observations (the flat_obs option) on $DEVICE (benchmarks/flat_obs.py --quick);
+# 5. fp32 vs bf16 autocast (the bf16 option) on $DEVICE, both widths (benchmarks/bf16.py --quick).
 # Without CUDA everything runs on the CPU and says so (exit status 0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -71,3 +72,5 @@ else
 fi
 # the flat observation option (stage2/stage3 flat_obs): dict vs flat training throughput on $DEVICE
 "$PY" benchmarks/flat_obs.py --quick --device "$DEVICE"
+# the bf16 autocast option (stage2/stage3 bf16): fp32 vs bf16 training throughput on $DEVICE
+"$PY" benchmarks/bf16.py --quick --repeats 2 --device "$DEVICE" --extractor
