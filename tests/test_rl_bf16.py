@@ -212,6 +212,24 @@ def test_bf16_on_dsrnn_trains_fp32_and_says_so(tmp_path) -> None:
                         env_factory=fake_env_factory, bf16="yes")
 
 
+def test_bf16_training_in_a_confined_worker(tmp_path) -> None:
+    """The stages' path: a TrainTask with bf16 in a confined worker process (the sandbox limits
+    must not stop torch's bf16 kernels); the checkpoint records the flag."""
+    from evonav.rl.workers import TrainTask, load_checkpoint, run_trainings
+
+    t = TrainTask(task_id="b", reward="crowdnav", algo={"preset": "ppo_laptop", "num_envs": 2,
+                                                         "n_steps": 32, "n_minibatches": 2},
+                  policy="crowdnav_laptop", sim=None, steps=64, seed=0, outdir=str(tmp_path / "b"),
+                  options={"log_formats": []}, bf16=True)
+    out = run_trainings([t], max_workers=1, checkpoint_dir=tmp_path / "ckpt",
+                        env_factory=fake_env_factory, timeout_s=120)
+    r = out["b"]
+    assert r.ok, r.failure
+    assert r.extra["precision"] == "bf16-autocast" and "process_limits" in r.extra
+    assert load_checkpoint(tmp_path / "ckpt", t) is not None
+    assert load_checkpoint(tmp_path / "ckpt", TrainTask(**{**t.__dict__, "bf16": False})) is None
+
+
 # ------------------------------------------------------------------- keys and fingerprints
 def test_run_keys_and_fingerprints_unchanged_when_off_and_changed_when_on() -> None:
     """Pinned values computed with the code before the option existed (commit a91f877)."""
