@@ -61,6 +61,7 @@ METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
 
 
 def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None]) -> dict[str, Any]:
+    from evonav.rl.precision import bf16_applies
     from evonav.rl.workers import TrainTask, infrastructure_failure, run_trainings
 
     tasks = [TrainTask(task_id=r.task_id, reward={**r.reward, "limits": dict(cfg.limits) or None},
@@ -68,7 +69,8 @@ def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None])
                        sim=_sim(cfg, r.setting, cfg.train_human_num),
                        steps=cfg.steps_for(r.method),
                        seed=r.seed, outdir=str(r.folder / "train"), device=cfg.device,
-                       flat_obs=bool(cfg.flat_obs))
+                       flat_obs=bool(cfg.flat_obs),
+                       bf16=bool(cfg.bf16) and bf16_applies(r.method.policy))
              for r in runs]
     if tasks:
         log(f"final_eval: {len(tasks)} trainings to run or resume ({cfg.workers} workers)")
@@ -183,6 +185,7 @@ def run_protocol(cfg: ProtocolConfig, methods: Sequence[Method], settings: Seque
                 "train_steps": cfg.steps_for(r.method), "train_human_num": int(cfg.train_human_num),
                 "env_steps": tr.get("env_steps"), "train_wall_s": tr.get("wall_s"),
                 "train_cpu_s": tr.get("cpu_s"), "train_gpu_s": tr.get("gpu_s", 0.0),
+                "precision": (tr.get("extra") or {}).get("precision", "fp32"),
                 "preset": cfg.preset, "run_key": r.key,
                 "run_folder": str(folder),
             })
