@@ -142,7 +142,14 @@ def test_bf16_policy_heads_stay_fp32_and_evaluation_runs_fp32() -> None:
 
 # ---------------------------------------------------------------------- off = as before
 def test_off_is_bit_identical_to_the_code_before_the_option() -> None:
-    pins = json.loads(FIXTURE.read_text())["sha256"]
+    import torch
+
+    fixture = json.loads(FIXTURE.read_text())
+    cap = torch.backends.cpu.get_cpu_capability()
+    if fixture.get("cpu_capability") not in (None, cap):
+        pytest.skip(f"pins were made on a {fixture['cpu_capability']} CPU kernel set, this is {cap}: "
+                    "float32 kernels may round differently (regenerate with the __main__ block)")
+    pins = fixture["sha256"]
     got = digests(pin_values())
     assert sorted(got) == sorted(pins)
     for k in got:
@@ -305,6 +312,7 @@ if __name__ == "__main__":  # regenerate the fixture (run on the code the pin is
     import evonav
 
     rec = {"made_by": "tests/test_rl_bf16.py __main__", "evonav": str(Path(evonav.__file__).parent),  # edit to the commit
-           "torch": th.__version__, "sha256": digests(vals)}
+           "torch": th.__version__, "cpu_capability": th.backends.cpu.get_cpu_capability(),
+           "sha256": digests(vals)}
     Path(sys.argv[1] if len(sys.argv) > 1 else FIXTURE).write_text(json.dumps(rec, indent=1) + "\n")
     print({k: v.shape for k, v in vals.items()})
