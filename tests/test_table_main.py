@@ -75,6 +75,9 @@ def test_schema_missing_rows_and_outputs(root: Path) -> None:
     assert long["paper"].notna().all()
     ok = long[(long["status"] == "ok") & (long["method"] == "CrowdNav++")]
     assert (ok["n_seeds"] == 3).all() and ok["source"].str.contains("tidy.csv").all()
+    assert miss["n_seeds"].isna().all()
+    csv_seeds = pd.read_csv(res["files"]["csv"], dtype=str)["n_seeds"].dropna()
+    assert not csv_seeds.str.contains(r"\.").any()  # written as counts (3), not floats (3.0)
     md = Path(res["files"]["md"]).read_text()
     assert "missing" in md and "(93.22 ± 0.61)" in md
     assert r"\begin{tabular}" in Path(res["files"]["tex"]).read_text()

@@ -123,7 +123,9 @@ def build_long(cells: Mapping[tuple[str, str], Mapping[str, Any]], paper: pd.Dat
                              "paper_std": _f(p[f"{m}_std"]) if p is not None else math.nan,
                              "status": "ok" if c else "missing",
                              "source": c["source"] if c else ""})
-    return pd.DataFrame(rows, columns=list(LONG_COLUMNS))
+    df = pd.DataFrame(rows, columns=list(LONG_COLUMNS))
+    df["n_seeds"] = df["n_seeds"].astype("Int64")  # a count, empty (not 3.0 / NaN) where missing
+    return df
 
 
 def wide_text(long: pd.DataFrame) -> pd.DataFrame:
