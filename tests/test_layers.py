@@ -37,8 +37,9 @@ def _imports(root: Path, path: Path) -> list[tuple[int, str]]:
                 names = ["evonav." + a.name for a in n.names]
             elif n.level == 0 and n.module and n.module.startswith("evonav."):
                 names = [n.module]
-            elif n.level >= depth and n.level > 1:  # relative import that leaves the package
-                names = ["evonav." + (n.module or "")]
+            elif n.level >= depth:  # relative import that reaches the evonav root
+                names = (["evonav." + n.module] if n.module
+                         else ["evonav." + a.name for a in n.names])
         elif isinstance(n, ast.Import):
             names = [a.name for a in n.names if a.name.startswith("evonav.")]
         out += [(n.lineno, m.split(".")[1]) for m in names if m.split(".")[1]]
@@ -80,3 +81,13 @@ def test_checker_catches_a_wrong_way_import(tmp_path: Path, src: str, dst: str, 
     (root / "search").mkdir(exist_ok=True)
     (root / "search" / "ok.py").write_text("from evonav.sim.world import World\nfrom ..rewards import x\n")
     assert _violations(root) == [f"evonav/{src}/m.py:4: {src} imports {dst} (upward or sideways)"]
+
+
+def test_checker_reads_relative_imports_of_top_level_modules(tmp_path: Path) -> None:
+    """``from .stages import x`` and ``from . import search`` in ``evonav/<module>.py`` reach the
+    package root, so they count like absolute imports."""
+    root = tmp_path / "evonav"
+    root.mkdir()
+    (root / "params.py").write_text("from .stages import x\nfrom . import search\n")
+    assert _violations(root) == ["evonav/params.py:1: utility params imports stages",
+                                 "evonav/params.py:2: utility params imports search"]
