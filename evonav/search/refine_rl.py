@@ -39,14 +39,18 @@ def training_tasks(cfg: RefineConfig, pop: Sequence[Individual], round_dir: Path
 
 def default_train(cfg: RefineConfig, pop: Sequence[Individual], round_dir: Path,
                   checkpoint_dir: Path) -> dict[str, list]:
-    """Train the round in parallel worker processes; ``{candidate id: [TrainResult per seed]}``."""
-    from evonav.rl.workers import run_trainings
+    """Train the round in parallel worker processes; ``{candidate id: [TrainResult per seed]}``.
+
+    A checkpointed failure of the machinery (a crashed worker, or the training's wall-clock
+    ``timeout_s``, which machine load decides) trains again; one the candidate caused is reused."""
+    from evonav.rl.workers import infrastructure_failure, run_trainings
 
     tasks = training_tasks(cfg, pop, round_dir)
     res = run_trainings(tasks, backend=cfg.backend, max_workers=cfg.workers,
                         checkpoint_dir=checkpoint_dir, limits=cfg.limits or None,
                         timeout_s=cfg.timeout_s, torch_threads=cfg.torch_threads,
-                        ray_address=cfg.ray_address, ray_num_cpus=cfg.ray_num_cpus)
+                        ray_address=cfg.ray_address, ray_num_cpus=cfg.ray_num_cpus,
+                        retry_failed=infrastructure_failure)
     out: dict[str, list] = {i.id: [] for i in pop}
     for t in tasks:
         out[t.task_id.rsplit("-seed", 1)[0]].append(res[t.task_id])

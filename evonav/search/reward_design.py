@@ -159,8 +159,9 @@ def train_all(cfg: TrainingConfig, cands: Sequence[tuple[str, str]], round_dir: 
               ckpt_dir: Path) -> dict[str, list[Any]]:
     """Train every ``(id, source)`` once per training seed, in parallel confined workers;
     returns ``{id: [TrainResult per seed]}``. Finished trainings are checkpointed in
-    ``ckpt_dir`` and reused by a restarted run."""
-    from evonav.rl.workers import TrainTask, run_trainings
+    ``ckpt_dir`` and reused by a restarted run, except a failure of the machinery (a crashed
+    worker, the training's wall-clock ``timeout_s``), which trains again."""
+    from evonav.rl.workers import TrainTask, infrastructure_failure, run_trainings
 
     tasks = [TrainTask(task_id=f"{cid}-seed{s}",
                        reward={"kind": "candidate", "name": cid, "source": src,
@@ -174,7 +175,8 @@ def train_all(cfg: TrainingConfig, cands: Sequence[tuple[str, str]], round_dir: 
         return {}
     res = run_trainings(tasks, backend=cfg.backend, max_workers=cfg.workers,
                         checkpoint_dir=ckpt_dir, limits=cfg.limits or None,
-                        timeout_s=cfg.timeout_s, ray_address=cfg.ray_address)
+                        timeout_s=cfg.timeout_s, ray_address=cfg.ray_address,
+                        retry_failed=infrastructure_failure)
     return {cid: [res[f"{cid}-seed{s}"] for s in cfg.train_seeds] for cid, _ in cands}
 
 
