@@ -34,12 +34,13 @@ from typing import Any, Iterator, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from evonav.rl.defaults import EVAL_BATCH_SIZE
 from evonav.rl.policies import HISTORY_KEY, ROBOT_FEATURES, PolicyConfig, get_policy_config
 from evonav.rl.precision import autocast_modules, full_precision
 
-#: Default env slots stepped together by :func:`evaluate_model` (params ``eval.batch_size``):
-#: all 100 episodes of a laptop evaluation at one H in one batch.
-DEFAULT_BATCH_SIZE = 128
+#: Default env slots stepped together by :func:`evaluate_model` (params ``eval.batch_size``),
+#: kept in :mod:`evonav.rl.defaults` for the modules that must not import torch.
+DEFAULT_BATCH_SIZE = EVAL_BATCH_SIZE
 
 
 @contextlib.contextmanager

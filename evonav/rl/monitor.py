@@ -23,6 +23,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from evonav.rl.defaults import EVAL_BATCH_SIZE
+
 
 def policy_std(model: Any) -> float:
     """Mean std (m/s) of a diagonal-Gaussian SB3 policy (NaN for other distributions)."""
@@ -51,7 +53,7 @@ class _SpeedProbe:
 
 
 def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, every: int, *,
-                       batch_size: int = 128, verbose: bool = False) -> Any:
+                       batch_size: int = EVAL_BATCH_SIZE, verbose: bool = False) -> Any:
     """An SB3 callback evaluating the current policy (deterministic) on ``seeds`` with the
     simulator config ``sim_cfg`` at the first update boundary after every ``every`` env-steps
     (and at the start and the end of training)."""

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from evonav.rl.defaults import EVAL_BATCH_SIZE
+
 #: Code whose edits change training or evaluation results (part of every run key).
 CODE_PACKAGES = ("sim", "rl", "rewards")
 
@@ -93,7 +95,7 @@ class ProtocolConfig:
     timeout_s: float | None = None
     limits: Mapping[str, Any] = field(default_factory=dict)
     torch_threads: int = 1
-    eval_batch_size: int = 128
+    eval_batch_size: int = EVAL_BATCH_SIZE
     device: str = "cpu"
     cache_dir: str = "runs/final_eval"
     preset: str = "?"
@@ -224,7 +226,7 @@ def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
         sim=dict(params.get("sim") or {}), search_seeds=search_seeds(params),
         workers=int(fe.get("workers", 2)), timeout_s=pick("timeout_s"),
         limits={**(params.get("sandbox") or {}), **(fe.get("sandbox") or {})},
-        eval_batch_size=int(ev.get("batch_size") or 128),
+        eval_batch_size=int(ev.get("batch_size") or EVAL_BATCH_SIZE),
         device=str(pick("device", default="cpu")), cache_dir=str(fe.get("cache_dir", "runs/final_eval")),
         preset=str(params.get("preset", "?")),
         flat_obs=_flag(pick("flat_obs", default=False), "flat_obs"),

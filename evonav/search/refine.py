@@ -39,6 +39,7 @@ import pandas as pd
 
 from evonav import progress
 from evonav.llm.base import Feedback, OpContext, Proposer
+from evonav.rl.defaults import EVAL_BATCH_SIZE
 from evonav.runrecord import write_json
 from evonav.search.lineage import choose_base, edit_summary, history_text, quality, quality_se
 from evonav.search.population import Individual
@@ -90,7 +91,7 @@ class RefineConfig:
     ray_num_cpus: float = 1.0
     revert_z: float = 1.0
     device: str = "cpu"
-    eval_batch_size: int = 128
+    eval_batch_size: int = EVAL_BATCH_SIZE
     flat_obs: bool = False
     bf16: bool = False
 
@@ -144,7 +145,8 @@ def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, polic
                         revert_z=float(s.get("revert_z", 1.0)),
                         device=str(s.get("device", "cpu")),
                         flat_obs=_flag(s, "flat_obs", stage), bf16=_flag(s, "bf16", stage),
-                        eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
+                        eval_batch_size=int((params.get("eval") or {}).get("batch_size")
+                                            or EVAL_BATCH_SIZE),
                         seed=int(params.get("seed", 0)))
 
 

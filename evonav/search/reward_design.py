@@ -23,6 +23,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from evonav.rl.defaults import EVAL_BATCH_SIZE
 from evonav.runrecord import write_json
 
 #: Keys taken from the ``stage3`` group unless the method's group sets them.
@@ -70,7 +71,7 @@ class TrainingConfig:
     seed: int = 0
     backend: str = "process"
     ray_address: str | None = None
-    eval_batch_size: int = 128
+    eval_batch_size: int = EVAL_BATCH_SIZE
     flat_obs: bool = False
     bf16: bool = False
 
@@ -106,7 +107,8 @@ def training_config(params: Mapping[str, Any], stage: str, setting: str) -> Trai
                           timeout_s=r["timeout_s"], limits=dict(g.get("sandbox") or {}),
                           seed=int(params.get("seed", 0)), backend=r["backend"] or "process",
                           ray_address=r["ray_address"],
-                          eval_batch_size=int((params.get("eval") or {}).get("batch_size") or 128),
+                          eval_batch_size=int((params.get("eval") or {}).get("batch_size")
+                                              or EVAL_BATCH_SIZE),
                           flat_obs=bool(s3.get("flat_obs", False)), bf16=_bf16(s3))
 
 
