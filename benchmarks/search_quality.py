@@ -74,7 +74,7 @@ def cmd_stage1(args: argparse.Namespace) -> None:
                 folder = out / "runs" / f"{lib}-s{seed}"
                 s = Stage1Search(cfg, OfflineProposer(seed=seed, library=lib), ev,
                                  SEED_REWARD_SOURCE, folder)
-                s.run()
+                s.write_outputs(s.run(), handoff=False)  # candidates.jsonl, read by `refine`
                 evo = s.valid_candidates()
                 n = len(s.history)
                 # random sampling from the same proposer: the seed + n - 1 random restarts
@@ -155,6 +155,9 @@ def cmd_refine(args: argparse.Namespace) -> None:
     for lib in args.libraries:
         for seed in args.seeds:
             run = out / "runs" / f"{lib}-s{seed}"
+            if not (run / "candidates.jsonl").exists():
+                raise SystemExit(f"{run / 'candidates.jsonl'} is missing: run `stage1` with the same "
+                                 f"--out, --libraries and --seeds first")
             cands = [i for i in load_candidates(run / "candidates.jsonl") if is_valid(i)]
             seen, pool = set(), []
             for i in rank_by_fitness(cands):
