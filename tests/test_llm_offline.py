@@ -282,7 +282,7 @@ def test_bad_seed_is_a_clear_error():
 
 
 def test_reflection_accumulates_a_long_term_tally():
-    from evonav.llm.offline.operators import _read_memory
+    from evonav.llm.offline.feedback import _read_memory
     from evonav.llm.offline.genome import Genome, emit
 
     def view(i, terms, score):

@@ -1,7 +1,8 @@
 """The offline (model-free) proposer: genetic programming over reward components.
 
 :class:`OfflineProposer` implements every :class:`~evonav.llm.base.Proposer` operation with the
-genome operators of :mod:`evonav.llm.offline.operators`. It is deterministic: each operation's
+genome operators of :mod:`evonav.llm.offline.operators` and the feedback edits of
+:mod:`evonav.llm.offline.feedback`. It is deterministic: each operation's
 random draws come from a seed mixed from the proposer seed, the call's ``context.seed`` (or a
 call counter when the search gives none), the operation name and the content of its inputs.
 
@@ -25,6 +26,7 @@ from evonav.llm.base import (CandidateView, Feedback, OpContext, Proposal, Ranki
                              fallback_order)
 from evonav.llm.chat import CallStats, ChatRequest, Completion
 from evonav.llm.checking import CheckResult
+from evonav.llm.offline import feedback as fb_ops
 from evonav.llm.offline import operators as ops
 from evonav.llm.offline.components import get_library, use_library
 from evonav.llm.offline.genome import FUNC_NAME, Genome, digest, emit, genome_of, parse_genome
@@ -176,7 +178,7 @@ class OfflineEngine:
         ga, pa = genome_of(a["source"], a.get("func_name", FUNC_NAME))
         gb, pb = genome_of(b["source"], b.get("func_name", FUNC_NAME))
         # the safer parent provides safety/terminal terms: fewer collisions, else higher score
-        ma, mb = ops.normalise_metrics(_perf(a)), ops.normalise_metrics(_perf(b))
+        ma, mb = fb_ops.normalise_metrics(_perf(a)), fb_ops.normalise_metrics(_perf(b))
         if "CR" in ma and "CR" in mb:
             swap = mb["CR"] < ma["CR"]
         else:
@@ -209,9 +211,9 @@ class OfflineEngine:
                 edits = ops.mutate_once(g, rng)
                 diag = [f"the last training failed ({str(fb['error'])[:120]}): structural edit"]
             elif fb.get("metrics"):
-                edits, diag = ops.refine_metrics(g, fb["metrics"], rng, fb.get("focus", ""))
+                edits, diag = fb_ops.refine_metrics(g, fb["metrics"], rng, fb.get("focus", ""))
             else:
-                edits, diag = ops.refine_score(g, fb["score"], fb.get("best_score"), rng,
+                edits, diag = fb_ops.refine_score(g, fb["score"], fb.get("best_score"), rng,
                                                fb.get("focus", ""))
             if emit(g) == before:
                 edits += ops.mutate_once(g, rng)
@@ -224,7 +226,7 @@ class OfflineEngine:
         by_id = {c["id"]: c for c in pop}
         ranked = [(cid, parse_genome(by_id[cid]["source"]) if not by_id[cid].get("failure")
                    else None, _perf_text(by_id[cid])) for cid in order]
-        return {"note": ops.reflect(ranked, p.get("memory", ""))}
+        return {"note": fb_ops.reflect(ranked, p.get("memory", ""))}
 
     def _op_rank(self, p: Mapping[str, Any]) -> dict[str, Any]:
         return {"order": list(fallback_order(p["ids"], p["metrics"]))}
@@ -331,8 +333,8 @@ class OfflineProposer:
 
     def refine(self, cand: CandidateView, feedback: Feedback, *, context: OpContext
                ) -> Proposal:
-        """Feedback-driven edit: see :func:`~evonav.llm.offline.operators.refine_metrics` and
-        :func:`~evonav.llm.offline.operators.refine_score`."""
+        """Feedback-driven edit: see :func:`~evonav.llm.offline.feedback.refine_metrics` and
+        :func:`~evonav.llm.offline.feedback.refine_score`."""
         fb = {"score": feedback.score, "best_score": feedback.best_score,
               "metrics": dict(feedback.metrics) if feedback.metrics else None,
               "focus": feedback.focus}
@@ -345,7 +347,7 @@ class OfflineProposer:
                 memory: str = "") -> str:
         """Which components and hyperparameters separate the better half of the population
         from the worse half, merged with the long-term tally carried in ``memory`` (the
-        previous note; see :func:`~evonav.llm.offline.operators.reflect`)."""
+        previous note; see :func:`~evonav.llm.offline.feedback.reflect`)."""
         if not population:
             return memory
         inputs: dict[str, Any] = {"population": [self._view(c) for c in population]}

@@ -7,7 +7,7 @@ such a conversation without a model, with the genetic-programming library of thi
 * the code it edits is the last fenced block of an ``assistant`` message that it can read back
   as a genome (its own earlier answer); without one it draws a fresh random genome;
 * the edit follows the last ``user`` message: an outcome line ``SR=.. CR=.. TR=..`` (the loops
-  put one in their feedback) drives :func:`~evonav.llm.offline.operators.refine_metrics`,
+  put one in their feedback) drives :func:`~evonav.llm.offline.feedback.refine_metrics`,
   followed by one random :func:`~evonav.llm.offline.operators.mutate_once` edit (so the K
   samples of one Eureka request differ: refine_metrics alone is nearly deterministic); an
   execution error, or a conversation with no readable code, gives a fresh genome; otherwise one
@@ -29,6 +29,7 @@ import re
 import time
 
 from evonav.llm.chat import CallStats, ChatRequest, Completion
+from evonav.llm.offline import feedback as fb_ops
 from evonav.llm.offline import operators as ops
 from evonav.llm.offline.components import LIBRARY, PRELUDE
 from evonav.llm.offline.genome import Genome
@@ -114,7 +115,7 @@ def answer(messages: tuple[tuple[str, str], ...], rng: random.Random) -> tuple[s
     if g is None or (not rates and any(w in low for w in _ERROR_WORDS)):
         g, why = ops.random_genome(rng), "fresh random reward"
     elif {"SR", "CR", "TR"} <= set(rates):
-        edits, diag = ops.refine_metrics(g, rates, rng)
+        edits, diag = fb_ops.refine_metrics(g, rates, rng)
         # refine_metrics is nearly deterministic; one random edit makes the samples of a
         # request differ, as a model's samples at temperature > 0 do
         edits += ops.mutate_once(g, rng)
