@@ -39,7 +39,7 @@ stage1:                   # evolution via analytical rules
   max_repairs: 2
   on_few_valid: fail      # fewer valid candidates than stage2.population: fail (with the reasons) | continue (hand on the valid ones)
   workers: 2              # sandbox worker processes
-  budget_s: 120           # wall-clock budget per candidate evaluation (s)
+  budget_s: 120           # CPU-time budget per candidate evaluation (s; wall-clock backstop: sandbox wall_factor x this)
   rules:
     key: [succeeded, not_collided, progress]   # tiers: reached goal > still going (by progress) > collided
     progress_bin: 0.0

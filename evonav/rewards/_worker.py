@@ -7,8 +7,9 @@ candidate, answers and exits. No process ever runs two candidates, and whatever 
 to its process (monkey-patching, memory writes, a segfault) dies with it.
 
 The server itself never executes candidate code. It watches each child: a call that stays inside
-one C routine past the per-call limit (no Python-level timer can interrupt it) or an evaluation
-past its budget is SIGKILLed and reported as ``timeout``; a child that dies is a ``crash`` naming
+one C routine past the per-call limit (no Python-level timer can interrupt it; the child's own
+CPU time, read from ``/proc``, with a wall-clock backstop of ``wall_factor`` times the limit) or
+an evaluation past its wall-clock backstop is SIGKILLed and reported as ``timeout``; a child that dies is a ``crash`` naming
 the signal. It reads at most a bounded reply from the child and checks it before relaying.
 
 Protocol (fd 0 in, a private dup of fd 1 out; fd 1 itself is pointed at stderr so nothing else
@@ -144,9 +145,9 @@ class _Worker:
 
         lim = msg.get("limits") or {}
         r, w = os.pipe()
-        beat_map = mmap.mmap(-1, 8)
+        beat_map = mmap.mmap(-1, 16)  # [wall start, CPU time at start] of the child's call
         beat = np.frombuffer(beat_map, dtype=np.float64)
-        beat[0] = 0.0
+        beat[:] = 0.0
         t0 = time.perf_counter()
         pid = os.fork()
         if pid == 0:  # ---- child
@@ -204,8 +205,12 @@ class _Worker:
     def _watch(self, pid: int, r: int, beat: Any, lim: dict[str, Any], expected: int,
                t0: float) -> tuple[dict[str, Any], bytes]:
         """Read the child's reply under the per-call and per-evaluation deadlines."""
-        call_limit = float(lim.get("call_timeout_s", 1.0)) + CALL_GRACE_S
-        eval_end = t0 + float(lim.get("eval_timeout_s", 300.0)) + EVAL_GRACE_S
+        call_s = float(lim.get("call_timeout_s", 1.0))
+        eval_s = float(lim.get("eval_timeout_s", 300.0))
+        factor = float(lim.get("wall_factor", 10.0))
+        call_cpu_limit = call_s + CALL_GRACE_S
+        call_wall_limit = call_s * factor + CALL_GRACE_S
+        eval_end = t0 + eval_s * factor + EVAL_GRACE_S
         cap = 16 + MAX_CHILD_HEADER + 8 * int(expected)
         buf = bytearray()
         killed = ""
@@ -222,10 +227,14 @@ class _Worker:
                     break
                 continue
             now = time.perf_counter()
-            cs = float(beat[0])
-            if cs > 0 and now - cs > call_limit:
-                killed = "call"
-            elif now > eval_end:
+            cs, cc = float(beat[0]), float(beat[1])
+            if cs > 0:  # a call is running: charge it its own CPU time, with a wall backstop
+                cpu = _cpu_seconds(pid)
+                if cpu is not None and cpu - cc > call_cpu_limit:
+                    killed = "call"
+                elif now - cs > call_wall_limit:
+                    killed = "call_wall"
+            if not killed and now > eval_end:
                 killed = "eval"
             if killed:
                 os.kill(pid, signal.SIGKILL)
@@ -233,13 +242,15 @@ class _Worker:
         status = _reap(pid, eval_end)
         secs = time.perf_counter() - t0
         if killed == "call":
-            return _fail("timeout", f"a single reward call ran longer than "
-                         f"{float(lim.get('call_timeout_s', 1.0)):g} s inside one C routine; its "
-                         "process was killed", secs), b""
+            return _fail("timeout", f"a single reward call ran longer than {call_s:g} s of CPU "
+                         "time inside one C routine; its process was killed", secs), b""
+        if killed == "call_wall":
+            return _fail("timeout", f"a single reward call ran longer than {call_s * factor:g} s "
+                         "of wall-clock time inside one C routine (it waited without computing); "
+                         "its process was killed", secs), b""
         if killed == "eval":
-            return _fail("timeout", f"the evaluation did not finish within its budget of "
-                         f"{float(lim.get('eval_timeout_s', 300.0)):g} s; its process was killed",
-                         secs), b""
+            return _fail("timeout", f"the evaluation did not finish within its wall-clock "
+                         f"budget of {eval_s * factor:g} s; its process was killed", secs), b""
         if killed == "oversized":
             return _fail("crash", "the candidate's process sent an oversized reply", secs), b""
         parsed = _parse_reply(bytes(buf), expected)
@@ -288,7 +299,8 @@ class _Worker:
             oslimits.set_cpu_allowance(float(lim["cpu_s"]))
             self.in_eval = True
             with TickTimer(float(lim["call_timeout_s"]), float(lim["eval_timeout_s"]),
-                           beat=self.beat) as timer:
+                           beat=self.beat, wall_factor=float(lim.get("wall_factor", 10.0))
+                           ) as timer:
                 timer.phase = "executing the module body (imports and constants)"
                 timer.start_call()
                 fn = compile_candidate(msg["source"], msg["func_name"], self.modules)
@@ -368,10 +380,22 @@ class _Worker:
             send_reply(self.fd_out, header, payload)
 
 
-#: Seconds past ``call_timeout_s`` before the server kills a child stuck in one call (the
+#: Seconds past ``call_timeout_s`` (CPU) before the server kills a child stuck in one call (the
 #: child's own timer answers first for Python-level loops, with the candidate's line).
 CALL_GRACE_S = 0.5
-#: Seconds past ``eval_timeout_s`` before the server kills a child.
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (``/proc/<pid>/stat``; None if unreadable)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return None
+#: Seconds past the wall-clock backstop (``wall_factor * eval_timeout_s``) before the server
+#: kills a child (its CPU time is capped by RLIMIT_CPU, ``cpu_s``).
 EVAL_GRACE_S = 1.0
 WATCH_TICK_S = 0.05
 #: Largest JSON header a child may send (bytes); nesting deeper than this is malformed.

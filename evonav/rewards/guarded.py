@@ -55,7 +55,8 @@ class GuardedReward:
         self.fn: FunctionType = compile_candidate(
             self.candidate.source, self.candidate.func_name, default_modules(),
             timeout_s=self.limits.call_timeout_s if self.timed else None)
-        self._timer = OneShotTimer(self.limits.call_timeout_s) if self.timed else None
+        self._timer = (OneShotTimer(self.limits.call_timeout_s,
+                                    wall_factor=self.limits.wall_factor) if self.timed else None)
         # in a confined process, a call stuck in one C routine (no Python-level timer can stop
         # it) is ended by the kernel: SIGVTALRM (default action: terminate) after this much CPU
         self._hard_s = (float(self.limits.call_timeout_s) + HARD_CALL_GRACE_S

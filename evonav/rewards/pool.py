@@ -268,8 +268,9 @@ class SandboxPool:
                 w.kill()
                 self._replace(i)
                 return EvalResult(None, CandidateError(
-                    "timeout", f"the evaluation did not finish within {lim['eval_timeout_s']:g} s "
-                    f"(+{self.limits.kill_grace_s:g} s grace); the worker was killed"),
+                    "timeout", f"the evaluation did not finish within its wall-clock backstop of "
+                    f"{lim['eval_timeout_s'] * lim['wall_factor']:g} s (+{self.limits.kill_grace_s:g}"
+                    " s grace); the worker was killed"),
                     0, time.perf_counter() - t0)
             except (WorkerDead, OSError, EOFError) as e:
                 reason = w.death_reason() if w.proc.poll() is not None or not w.killed else str(e)
@@ -285,7 +286,8 @@ class SandboxPool:
     def _exchange(self, w: WorkerProc, msg: Mapping[str, Any], lim: Mapping[str, float],
                   expected: int) -> tuple[dict[str, Any], bytes]:
         w.send(msg)
-        deadline = time.monotonic() + float(lim["eval_timeout_s"]) + self.limits.kill_grace_s
+        deadline = (time.monotonic() + float(lim["eval_timeout_s"]) * float(lim["wall_factor"])
+                    + self.limits.kill_grace_s)
         return w.recv(deadline, 8 * expected)
 
     def _result(self, header: Mapping[str, Any], payload: bytes, expected: int, i: int,

@@ -14,6 +14,7 @@ import numpy as np
 from evonav.rewards import oslimits
 from evonav.rewards.confine import DEFAULT_UID_BASE, MAX_SLOTS
 from evonav.rewards.oslimits import LimitReport
+from evonav.rewards.runtime import WALL_FACTOR
 
 
 @dataclass(frozen=True)
@@ -23,13 +24,19 @@ class SandboxLimits:
     Attributes:
         memory_mb: address space a candidate may allocate on top of the worker's own
             (interpreter + NumPy + loaded episodes), MiB. Beyond it: ``memory``.
-        cpu_s: CPU seconds per evaluation (None: ``eval_timeout_s + 10``). Beyond it: ``timeout``.
-        call_timeout_s: wall-clock seconds per reward call. Beyond it: ``timeout``.
-        eval_timeout_s: wall-clock seconds per evaluation (all calls on all episodes, plus
-            executing the module body). Beyond it: ``timeout``.
+        cpu_s: CPU seconds per evaluation, enforced by the kernel (RLIMIT_CPU; None:
+            ``eval_timeout_s + 10``). Beyond it: ``timeout``.
+        call_timeout_s: CPU seconds per reward call (the candidate process's own CPU time, so
+            a busy machine does not fail a candidate). Beyond it: ``timeout``.
+        eval_timeout_s: CPU seconds per evaluation (all calls on all episodes, plus executing
+            the module body). Beyond it: ``timeout``.
+        wall_factor: the wall-clock backstops are this many times ``call_timeout_s`` and
+            ``eval_timeout_s``: they end code that waits without computing, and bound how long
+            the parent waits for a worker on a starved machine.
         max_abs_reward: largest accepted ``abs(reward)``; larger is ``magnitude``.
         startup_timeout_s: seconds to wait for a new worker to come up.
-        kill_grace_s: extra seconds the parent waits past ``eval_timeout_s`` before it kills
+        kill_grace_s: extra seconds the parent waits past the wall-clock backstop
+            (``wall_factor * eval_timeout_s``) before it kills
             the worker's process group (a candidate stuck in C code ignores the timer).
         load_timeout_s: seconds allowed to send an episode batch to a worker.
         memory_cap_mb: hard RLIMIT_AS of a worker, MiB (cannot be raised once set).
@@ -48,6 +55,7 @@ class SandboxLimits:
     cpu_s: float | None = None
     call_timeout_s: float = 1.0
     eval_timeout_s: float = 300.0
+    wall_factor: float = WALL_FACTOR
     max_abs_reward: float = 1e6
     startup_timeout_s: float = 60.0
     kill_grace_s: float = 5.0
@@ -68,6 +76,9 @@ class SandboxLimits:
                 raise ValueError(f"SandboxLimits.{name} must be a positive finite number, got {v!r}")
         if self.cpu_s is not None and not self.cpu_s > 0:
             raise ValueError(f"SandboxLimits.cpu_s must be > 0 or None, got {self.cpu_s!r}")
+        if not (isinstance(self.wall_factor, (int, float)) and 1 <= self.wall_factor < 1e6):
+            raise ValueError(f"SandboxLimits.wall_factor must be a number >= 1, got "
+                             f"{self.wall_factor!r}")
         if self.kill_grace_s < 0:
             raise ValueError("SandboxLimits.kill_grace_s must be >= 0")
         if self.recursion_limit < 50:
@@ -88,7 +99,8 @@ class SandboxLimits:
         ev = float(budget_s) if budget_s is not None else self.eval_timeout_s
         cpu = self.cpu_s if self.cpu_s is not None else ev + 10.0
         return {"memory_mb": self.memory_mb, "cpu_s": cpu, "call_timeout_s": self.call_timeout_s,
-                "eval_timeout_s": ev, "max_abs_reward": self.max_abs_reward}
+                "eval_timeout_s": ev, "wall_factor": float(self.wall_factor),
+                "max_abs_reward": self.max_abs_reward}
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
