@@ -9,6 +9,9 @@ from scipy.stats import spearmanr
 from evonav.search.score1 import (RulesConfig, Score1, ScenarioFrames, cumulative_frames,
                                   frames_from_episodes, rules_scores, scenario_score)
 
+#: The outcome key (the tests' reference; the params' default is chosen in docs/score1.md).
+K1 = RulesConfig(key=("succeeded", "not_collided", "progress"))
+
 
 def _scenario(rng: np.random.Generator, n: int = 8):
     """Straight-line trajectories towards a goal at (8, 0) with random speeds and outcomes."""
@@ -27,8 +30,8 @@ def _scenario(rng: np.random.Generator, n: int = 8):
 
 
 def _key_rewards(frames: ScenarioFrames) -> list[np.ndarray]:
-    """Per-step rewards whose cumulative sum is a strictly monotone function of the default
-    rules key (succeeded, not_collided, progress): three tiers, progress within a tier."""
+    """Per-step rewards whose cumulative sum is a strictly monotone function of the rules key
+    K1 (succeeded, not_collided, progress): three tiers, progress within a tier."""
     key = 1e4 * frames.succeeded - 1e3 * frames.collided + frames.progress
     n, F = key.shape
     out = []
@@ -43,14 +46,14 @@ def test_columnwise_spearman_matches_scipy():
     pos, goal, outc = _scenario(rng)
     fr = frames_from_episodes(pos, goal, outc, dt=0.25)
     rewards = [rng.normal(size=len(p) - 1) for p in pos]
-    rr = rules_scores(fr)
+    rr = rules_scores(fr, K1)
     cum = cumulative_frames(rewards, fr.progress.shape[1])
     vals = []
     for f in range(cum.shape[1]):
         if np.ptp(rr[:, f]) == 0:
             continue
         vals.append(0.0 if np.ptp(cum[:, f]) == 0 else spearmanr(rr[:, f], cum[:, f]).statistic)
-    assert scenario_score(fr, rewards) == pytest.approx(np.mean(vals), abs=1e-12)
+    assert scenario_score(fr, rewards, K1) == pytest.approx(np.mean(vals), abs=1e-12)
 
 
 def test_rules_key_reward_scores_one_negation_minus_one_random_zero():
@@ -64,7 +67,7 @@ def test_rules_key_reward_scores_one_negation_minus_one_random_zero():
         rew_key.append(kr)
         rew_neg.append([-r for r in kr])
         rew_rand.append([rng.normal(size=len(p) - 1) for p in pos])
-    s = Score1(scen)
+    s = Score1(scen, K1)
     assert s(rew_key)[0] == pytest.approx(1.0, abs=1e-9)
     assert s(rew_neg)[0] == pytest.approx(-1.0, abs=1e-9)
     assert abs(s(rew_rand)[0]) < 0.15
@@ -85,7 +88,7 @@ def test_key_order_and_binning_change_the_ranking():
     # trajectory 0: more progress but collided; trajectory 1: a bit less progress, safe
     fr = ScenarioFrames(succeeded=np.zeros((2, 1), bool), collided=np.array([[True], [False]]),
                         progress=np.array([[3.2], [3.0]]), time=np.ones((2, 1)))
-    assert rules_scores(fr)[:, 0].tolist() == [1.0, 2.0], "default: collided tier below"
+    assert rules_scores(fr, K1)[:, 0].tolist() == [1.0, 2.0], "outcome key: collided tier below"
     progress_first = RulesConfig(key=("succeeded", "progress", "not_collided"))
     assert rules_scores(fr, progress_first)[:, 0].tolist() == [2.0, 1.0]
     binned = RulesConfig(key=("succeeded", "progress", "not_collided"), progress_bin=1.0)
@@ -97,8 +100,8 @@ def test_constant_frames_treatment():
                         progress=np.array([[0.0, 1.0], [0.0, 2.0], [0.0, 3.0]]), time=np.ones((3, 2)))
     const = [np.zeros(2)] * 3
     # frame 1: rules constant -> skipped; frame 2: reward constant -> constant_reward_score
-    assert scenario_score(fr, const) == 0.0
-    assert scenario_score(fr, const, RulesConfig(constant_reward_score=-0.5)) == -0.5
+    assert scenario_score(fr, const, K1) == 0.0
+    assert scenario_score(fr, const, RulesConfig(key=K1.key, constant_reward_score=-0.5)) == -0.5
     with pytest.raises(ValueError, match="unknown components"):
         RulesConfig(key=("speed",))
 
@@ -138,7 +141,7 @@ def test_safety_components_order_within_a_tier():
     r = rules_scores(fr, key)
     assert r[0, -1] > r[1, -1], "the safer trajectory ranks higher"
     # the old key lets (meaningless) progress differences decide
-    r_old = rules_scores(fr, RulesConfig())
+    r_old = rules_scores(fr, K1)
     assert r_old[1, -1] > r_old[0, -1]
     with pytest.raises(ValueError):
         RulesConfig(bins=(("speed", 1.0),))
