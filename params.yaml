@@ -41,7 +41,8 @@ stage1:                   # evolution via analytical rules
   workers: 2              # sandbox worker processes
   budget_s: 120           # CPU-time budget per candidate evaluation (s; wall-clock backstop: sandbox wall_factor x this)
   rules:
-    key: [succeeded, not_collided, progress]   # tiers: reached goal > still going (by progress) > collided
+    key: [succeeded, not_collided, progress, neg_intrusion, min_gap, neg_time]   # tiers: reached goal > still going > collided; within a tier by the terms below (docs/score1.md: chosen by Stage III prediction)
+    bins: {progress: 1.0, neg_intrusion: 0.5, min_gap: 0.1}   # floor widths (m, s, m): near-ties of progress let intrusion time, then the smallest gap, then time decide
     progress_bin: 0.0
     constant_reward_score: 0.0
 

@@ -35,9 +35,10 @@ from evonav.search.score1 import RulesConfig, Score1  # noqa: E402
 
 #: The candidate keys: name -> RulesConfig (see docs/score1.md).
 KEYS: dict[str, RulesConfig] = {
-    "K1 outcome>progress (old default)": RulesConfig(key=("succeeded", "not_collided", "progress")),
+    "K1 outcome>progress (old default)": RulesConfig(key=("succeeded", "not_collided", "progress"),
+                                                     bins=()),
     "K2 literal success>progress>collision": RulesConfig(key=("succeeded", "progress",
-                                                              "not_collided")),
+                                                              "not_collided"), bins=()),
     "K3 outcome>intrusion>progress": RulesConfig(
         key=("succeeded", "not_collided", "neg_intrusion", "progress"),
         bins=(("neg_intrusion", 0.5),)),

@@ -10,7 +10,7 @@ from evonav.search.score1 import (RulesConfig, Score1, ScenarioFrames, cumulativ
                                   frames_from_episodes, rules_scores, scenario_score)
 
 #: The outcome key (the tests' reference; the params' default is chosen in docs/score1.md).
-K1 = RulesConfig(key=("succeeded", "not_collided", "progress"))
+K1 = RulesConfig(key=("succeeded", "not_collided", "progress"), bins=())
 
 
 def _scenario(rng: np.random.Generator, n: int = 8):
@@ -89,9 +89,9 @@ def test_key_order_and_binning_change_the_ranking():
     fr = ScenarioFrames(succeeded=np.zeros((2, 1), bool), collided=np.array([[True], [False]]),
                         progress=np.array([[3.2], [3.0]]), time=np.ones((2, 1)))
     assert rules_scores(fr, K1)[:, 0].tolist() == [1.0, 2.0], "outcome key: collided tier below"
-    progress_first = RulesConfig(key=("succeeded", "progress", "not_collided"))
+    progress_first = RulesConfig(key=("succeeded", "progress", "not_collided"), bins=())
     assert rules_scores(fr, progress_first)[:, 0].tolist() == [2.0, 1.0]
-    binned = RulesConfig(key=("succeeded", "progress", "not_collided"), progress_bin=1.0)
+    binned = RulesConfig(key=("succeeded", "progress", "not_collided"), bins=(), progress_bin=1.0)
     assert rules_scores(fr, binned)[:, 0].tolist() == [1.0, 2.0]
 
 
@@ -101,7 +101,7 @@ def test_constant_frames_treatment():
     const = [np.zeros(2)] * 3
     # frame 1: rules constant -> skipped; frame 2: reward constant -> constant_reward_score
     assert scenario_score(fr, const, K1) == 0.0
-    assert scenario_score(fr, const, RulesConfig(key=K1.key, constant_reward_score=-0.5)) == -0.5
+    assert scenario_score(fr, const, RulesConfig(key=K1.key, bins=(), constant_reward_score=-0.5)) == -0.5
     with pytest.raises(ValueError, match="unknown components"):
         RulesConfig(key=("speed",))
 
@@ -146,6 +146,19 @@ def test_safety_components_order_within_a_tier():
     with pytest.raises(ValueError):
         RulesConfig(bins=(("speed", 1.0),))
     assert RulesConfig.from_dict({"bins": {"progress": 0.5}, "gap_cap": 0.5}).bin_of("progress") == 0.5
+
+
+def test_default_rules_are_the_measured_key_and_a_custom_key_brings_no_bins():
+    from evonav.params import load_preset
+    from evonav.search.score1 import DEFAULT_BINS, DEFAULT_KEY
+
+    d = RulesConfig()
+    assert d.key == DEFAULT_KEY and d.bins == DEFAULT_BINS
+    assert d.describe() == ("succeeded > not_collided > progress[1] > neg_intrusion[0.5] > "
+                            "min_gap[0.1] > neg_time")  # K6 of docs/score1.md
+    for preset in ("smoke", "laptop", "paper"):
+        assert RulesConfig.from_dict(load_preset(preset)["stage1"]["rules"]) == d, preset
+    assert RulesConfig.from_dict({"key": list(K1.key)}) == K1
 
 
 def test_explain_names_every_criterion():

@@ -15,9 +15,10 @@ from evonav.rewards.builtin import CROWDNAV_REWARD_SOURCE, SEED_REWARD_SOURCE, i
 from evonav.rewards.sandbox import SandboxPool
 from evonav.search.evaluate1 import DatasetEvaluator
 from evonav.search.population import Individual
+from evonav.search.score1 import OUTCOME_KEY, RulesConfig
 from evonav.search.stage1 import Stage1Config, Stage1Search
 
-#: cumulative reward = 1e4 * succeeded - 1e3 * collided + progress: the default rules key itself
+#: cumulative reward = 1e4 * succeeded - 1e3 * collided + progress: the outcome key (K1) itself
 KEY_REWARD = """
 import numpy as np
 def compute_reward(inst, traj):
@@ -29,6 +30,7 @@ def compute_reward(inst, traj):
     success = (not collided) and d_now < inst["goal_threshold"]
     return 1e4 * float(success) + (d_prev - d_now) - 1e3 * float(collided)
 """
+OUTCOME_RULES = RulesConfig(key=OUTCOME_KEY, bins=())
 NEG_KEY_REWARD = KEY_REWARD.replace("return 1e4", "return -1.0 * (1e4").rstrip() + ")\n"
 #: progress shaping only, blind to collisions: the default rules must rank it below the seed
 PROGRESS_ONLY = """
@@ -91,7 +93,7 @@ def test_score1_sanity_through_the_sandbox(dataset, pool):
     inds = [_ind(n, s) for n, s in [("key", KEY_REWARD), ("neg", NEG_KEY_REWARD), ("rand", RANDOM_REWARD),
                                       ("seed", SEED_REWARD_SOURCE), ("crowdnav", CROWDNAV_REWARD_SOURCE),
                                       ("progress", PROGRESS_ONLY)]]
-    DatasetEvaluator(ds, pool)(inds)
+    DatasetEvaluator(ds, pool, OUTCOME_RULES)(inds)
     s = {i.id: i.score for i in inds}
     assert all(i.failure is None for i in inds), [i.failure for i in inds]
     assert s["key"] > 0.97 and s["neg"] < -0.97

@@ -7,9 +7,12 @@ trajectory's step count), two orderings of the trajectories are compared at ever
   from :data:`KEY_COMPONENTS` (outcome tiers, progress, and the safety / efficiency terms of the
   paper's measurement matrix: intrusion time into the humans' predicted positions, the smallest
   gap to a human so far, elapsed time); a component can be binned (``bins``) so that near-ties
-  of a higher component let the lower ones decide. The default key, the outcome tiers
-  ``(succeeded, not_collided, progress)`` (:data:`DEFAULT_KEY`), was kept by measurement
-  (``docs/score1.md``, ``benchmarks/rules_key.py``);
+  of a higher component let the lower ones decide. The default key (:data:`DEFAULT_KEY`,
+  :data:`DEFAULT_BINS`): the outcome tiers, then progress in 1 m steps, then intrusion time in
+  0.5 s steps, then the smallest gap in 0.1 m steps, then time. It was chosen by what it predicts:
+  of seven candidate keys, its Score1 ranking of 16 fixed rewards has the highest Spearman
+  correlation with their trained Stage III outcome (``docs/score1.md``,
+  ``benchmarks/rules_key.py``);
 * the **reward ranking**: the candidate's cumulative reward over steps ``1..f``.
 
 A trajectory that ended before ``f`` (success, collision) is frozen at its final state: it keeps
@@ -36,7 +39,11 @@ from evonav.data.frames import ScenarioFrames, frames_from_episodes  # noqa: F40
 #: predicted positions, ``intrusion_dist`` centre distance), min_gap (smallest surface gap to a
 #: human so far, m, capped at ``gap_cap``).
 KEY_COMPONENTS = ("succeeded", "progress", "not_collided", "neg_time", "neg_intrusion", "min_gap")
-DEFAULT_KEY = ("succeeded", "not_collided", "progress")
+DEFAULT_KEY = ("succeeded", "not_collided", "progress", "neg_intrusion", "min_gap", "neg_time")
+#: Bin widths of the default key (sorted by component, as :meth:`RulesConfig.from_dict` stores them).
+DEFAULT_BINS = (("min_gap", 0.1), ("neg_intrusion", 0.5), ("progress", 1.0))
+#: The outcome tiers alone (the default until the Stage III measurement of docs/score1.md).
+OUTCOME_KEY = ("succeeded", "not_collided", "progress")
 #: The paper's literal reading, kept for comparison ("success over progress over collision").
 LITERAL_KEY = ("succeeded", "progress", "not_collided")
 
@@ -49,7 +56,8 @@ class RulesConfig:
     progress_bin: if > 0, progress (m) is floored to multiples of this before ranking, so lower
         priority components can break near-ties (0 = raw progress, the literal reading).
     bins: ``{component: width}``, the same flooring for any component (units of the component;
-        ``progress_bin`` is ``bins["progress"]``).
+        ``progress_bin`` is ``bins["progress"]``). Defaults to :data:`DEFAULT_BINS`;
+        :meth:`from_dict` with a ``key`` and no ``bins`` uses none.
     gap_cap: min_gap above this (m) counts as equally safe.
     constant_reward_score: value of a frame whose reward ranking is constant while the rules are not.
     """
@@ -57,7 +65,7 @@ class RulesConfig:
     key: tuple[str, ...] = DEFAULT_KEY
     progress_bin: float = 0.0
     constant_reward_score: float = 0.0
-    bins: tuple[tuple[str, float], ...] = ()
+    bins: tuple[tuple[str, float], ...] = DEFAULT_BINS
     gap_cap: float = 1.0
 
     def __post_init__(self) -> None:
@@ -79,6 +87,7 @@ class RulesConfig:
         d = dict(d or {})
         if "key" in d:
             d["key"] = tuple(d["key"])
+            d.setdefault("bins", {})  # the default bins belong to the default key only
         if "bins" in d:
             d["bins"] = tuple(sorted((str(k), float(v)) for k, v in dict(d["bins"] or {}).items()))
         unknown = set(d) - {"key", "progress_bin", "constant_reward_score", "bins", "gap_cap"}
