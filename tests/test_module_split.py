@@ -9,6 +9,9 @@ import importlib
 import pytest
 
 MOVED = {
+    "evonav.rewards.runtime": {
+        "evonav.rewards.timers": ["CallTimeout", "OneShotTimer", "TickTimer", "WALL_FACTOR"],
+    },
     "evonav.rl.train": {
         "evonav.rl.reward_spec": ["RewardSpec", "as_reward_spec", "build_reward",
                                   "candidate_error_types", ("_limits_obj", "limits_obj")],

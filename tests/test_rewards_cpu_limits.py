@@ -13,7 +13,7 @@ import pytest
 from evonav.rewards import EpisodeBatch, SandboxLimits, SandboxPool, synthetic_episode
 from evonav.rewards._worker import _cpu_seconds
 from evonav.rewards.loader import Candidate
-from evonav.rewards.runtime import CallTimeout, OneShotTimer, TickTimer
+from evonav.rewards.timers import CallTimeout, OneShotTimer, TickTimer
 
 
 def _spin(seconds: float) -> None:

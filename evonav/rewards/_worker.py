@@ -108,7 +108,7 @@ class _Worker:
             int(cfg.get("uid_base") or 0) or 300000)}
 
     def _on_xcpu(self, signum: int, frame: Any) -> None:
-        from evonav.rewards.runtime import CallTimeout
+        from evonav.rewards.timers import CallTimeout
 
         if self.in_eval:
             self.in_eval = False
@@ -285,8 +285,8 @@ class _Worker:
 
         from evonav.rewards import oslimits
         from evonav.rewards.errors import CandidateError
-        from evonav.rewards.runtime import (CallTimeout, TickTimer, compile_candidate,
-                                            error_from_exception)
+        from evonav.rewards.runtime import compile_candidate, error_from_exception
+        from evonav.rewards.timers import CallTimeout, TickTimer
 
         lim = msg["limits"]
         np.seterr(all="ignore")

@@ -20,9 +20,10 @@ from evonav.rewards import confine as confine_mod
 from evonav.rewards.episodes import private_copy
 from evonav.rewards.errors import CandidateError
 from evonav.rewards.loader import Candidate, load_candidate
-from evonav.rewards.runtime import (CallTimeout, OneShotTimer, check_output, compile_candidate,
-                                    default_modules, error_from_exception)
+from evonav.rewards.runtime import (check_output, compile_candidate, default_modules,
+                                    error_from_exception)
 from evonav.rewards.sandbox_limits import SandboxLimits
+from evonav.rewards.timers import CallTimeout, OneShotTimer
 
 #: CPU seconds past ``call_timeout_s`` after which a confined process running a
 #: :class:`GuardedReward` call is terminated by SIGVTALRM (see ``rl.workers``: typed timeout).

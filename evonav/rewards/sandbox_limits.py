@@ -14,7 +14,7 @@ import numpy as np
 from evonav.rewards import oslimits
 from evonav.rewards.confine import DEFAULT_UID_BASE, MAX_SLOTS
 from evonav.rewards.oslimits import LimitReport
-from evonav.rewards.runtime import WALL_FACTOR
+from evonav.rewards.timers import WALL_FACTOR
 
 
 @dataclass(frozen=True)
