@@ -106,7 +106,8 @@ _KIND_DOCS = {
     "import": "an import other than math / numpy",
     "no_function": "no function callable as f(inst, traj) was found",
     "exception": "the function raised (trimmed traceback into the candidate's lines)",
-    "timeout": "a call or the whole evaluation ran out of wall-clock or CPU time",
+    "timeout": ("a call or the whole evaluation ran out of CPU time (or of a much longer "
+                "wall-clock backstop)"),
     "memory": "the candidate exceeded its memory allowance",
     "non_finite": "it returned NaN or inf",
     "wrong_type": "it returned something other than one real number",
