@@ -31,14 +31,12 @@ from scipy.stats import spearmanr
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from reward_set import reward_set  # noqa: E402
 
-from evonav.search.score1 import RulesConfig, Score1  # noqa: E402
+from evonav.search.score1 import LITERAL_KEY, OUTCOME_KEY, RulesConfig, Score1  # noqa: E402
 
 #: The candidate keys: name -> RulesConfig (see docs/score1.md).
 KEYS: dict[str, RulesConfig] = {
-    "K1 outcome>progress (old default)": RulesConfig(key=("succeeded", "not_collided", "progress"),
-                                                     bins=()),
-    "K2 literal success>progress>collision": RulesConfig(key=("succeeded", "progress",
-                                                              "not_collided"), bins=()),
+    "K1 outcome>progress (old default)": RulesConfig(key=OUTCOME_KEY, bins=()),
+    "K2 literal success>progress>collision": RulesConfig(key=LITERAL_KEY, bins=()),
     "K3 outcome>intrusion>progress": RulesConfig(
         key=("succeeded", "not_collided", "neg_intrusion", "progress"),
         bins=(("neg_intrusion", 0.5),)),

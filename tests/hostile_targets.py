@@ -1,12 +1,23 @@
 """The things a hostile candidate tries to reach in the OS-layer tests: a world-writable folder
 (so plain file permissions are not what stops a write), a root-only secret and a listening
-local TCP socket that must never see a connection."""
+local TCP socket that must never see a connection; and :data:`ESCAPE`, the way such a candidate
+reaches them."""
 
 from __future__ import annotations
 
 import os
 import socket
 from pathlib import Path
+
+#: Candidate source preamble that reaches the real builtins (and so any module, here ``os`` and
+#: ``builtins`` as ``_bi``) the way an escaped candidate would; only the AST allowlist stops it.
+ESCAPE = '''
+import numpy as np
+_b = np.errstate.__init__.__globals__["__builtins__"]
+_imp = _b["__import__"] if isinstance(_b, dict) else _b.__import__
+os = _imp("os")
+_bi = _imp("builtins")
+'''
 
 
 def hostile_targets(d: Path) -> dict:

@@ -19,6 +19,7 @@ from evonav.rewards import (SEED_REWARD_SOURCE, Candidate, EpisodeBatch, Sandbox
                             synthetic_episode)
 from evonav.rewards.builtin import compile_trusted
 from evonav.rewards.confine import DENIED_SYSCALLS, host_support, seccomp_program
+from tests.hostile_targets import ESCAPE as BUILTINS_ESCAPE
 from tests.hostile_targets import hostile_targets
 
 IS_ROOT = os.geteuid() == 0
@@ -26,14 +27,7 @@ SUPPORT = host_support()
 FULL = not SUPPORT["unavailable"]
 
 #: Reaches the real builtins (and so any module) the way an escaped candidate would.
-ESCAPE = '''
-import numpy as np
-_b = np.errstate.__init__.__globals__["__builtins__"]
-_imp = _b["__import__"] if isinstance(_b, dict) else _b.__import__
-os = _imp("os")
-_bi = _imp("builtins")
-open, bytearray, OSError = _bi.open, _bi.bytearray, _bi.OSError
-'''
+ESCAPE = BUILTINS_ESCAPE + "open, bytearray, OSError = _bi.open, _bi.bytearray, _bi.OSError\n"
 
 
 def payloads(d: dict) -> dict[str, str]:

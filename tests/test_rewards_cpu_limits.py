@@ -14,6 +14,7 @@ from evonav.rewards import EpisodeBatch, SandboxLimits, SandboxPool, synthetic_e
 from evonav.rewards._worker import _cpu_seconds
 from evonav.rewards.loader import Candidate
 from evonav.rewards.timers import CallTimeout, OneShotTimer, TickTimer
+from tests.hostile_targets import ESCAPE
 
 
 def _spin(seconds: float) -> None:
@@ -77,11 +78,7 @@ def test_cpu_seconds_reads_proc():
 # The AST allowlist would refuse `time`; switched off (a test-only limit), the candidate reaches
 # time.sleep as hostile code could. Both the child's timer and the server's watchdog must leave
 # a waiting call alone and still end one that waits past the backstop.
-_SLEEPER = '''
-import numpy as np
-_b = np.errstate.__init__.__globals__["__builtins__"]
-_imp = _b["__import__"] if isinstance(_b, dict) else _b.__import__
-_time = _imp("time")
+_SLEEPER = ESCAPE + '''_time = _imp("time")
 
 def compute_reward(inst, traj):
     _time.sleep({s})

@@ -9,16 +9,9 @@ import os
 import pytest
 
 from evonav.rl.workers import TrainTask, run_trainings
-from tests.hostile_targets import hostile_targets
+from tests.hostile_targets import ESCAPE, hostile_targets
 from tests.rl_fakes import fake_env_factory
 
-ESCAPE = '''
-import numpy as np
-_b = np.errstate.__init__.__globals__["__builtins__"]
-_imp = _b["__import__"] if isinstance(_b, dict) else _b.__import__
-os = _imp("os")
-_bi = _imp("builtins")
-'''
 GOOD = "def compute_reward(inst, traj):\n    return 0.0\n"
 
 

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from evonav.search.score1 import (RulesConfig, Score1, ScenarioFrames, cumulative_frames,
-                                  frames_from_episodes, rules_scores, scenario_score)
+from evonav.search.score1 import (OUTCOME_KEY, RulesConfig, Score1, ScenarioFrames,
+                                  cumulative_frames, frames_from_episodes, rules_scores,
+                                  scenario_score)
 
 #: The outcome key (the tests' reference; the params' default is chosen in docs/score1.md).
-K1 = RulesConfig(key=("succeeded", "not_collided", "progress"), bins=())
+K1 = RulesConfig(key=OUTCOME_KEY, bins=())
 
 
 def _scenario(rng: np.random.Generator, n: int = 8):

@@ -9,8 +9,8 @@ to its process (monkey-patching, memory writes, a segfault) dies with it.
 The server itself never executes candidate code. It watches each child: a call that stays inside
 one C routine past the per-call limit (no Python-level timer can interrupt it; the child's own
 CPU time, read from ``/proc``, with a wall-clock backstop of ``wall_factor`` times the limit) or
-an evaluation past its wall-clock backstop is SIGKILLed and reported as ``timeout``; a child that dies is a ``crash`` naming
-the signal. It reads at most a bounded reply from the child and checks it before relaying.
+an evaluation past its wall-clock backstop is SIGKILLed and reported as ``timeout``; a child
+that dies is a ``crash`` naming the signal. It reads at most a bounded reply from the child and checks it before relaying.
 
 Protocol (fd 0 in, a private dup of fd 1 out; fd 1 itself is pointed at stderr so nothing else
 can write into the channel):
@@ -41,6 +41,7 @@ from collections import OrderedDict
 from typing import Any
 
 from evonav.rewards._probe import probe  # imported before any child is confined
+from evonav.rewards.timers import WALL_FACTOR
 
 _LEN = struct.Struct(">Q")
 MAX_BATCHES = 2
@@ -207,7 +208,7 @@ class _Worker:
         """Read the child's reply under the per-call and per-evaluation deadlines."""
         call_s = float(lim.get("call_timeout_s", 1.0))
         eval_s = float(lim.get("eval_timeout_s", 300.0))
-        factor = float(lim.get("wall_factor", 10.0))
+        factor = float(lim.get("wall_factor", WALL_FACTOR))
         call_cpu_limit = call_s + CALL_GRACE_S
         call_wall_limit = call_s * factor + CALL_GRACE_S
         eval_end = t0 + eval_s * factor + EVAL_GRACE_S
@@ -299,7 +300,7 @@ class _Worker:
             oslimits.set_cpu_allowance(float(lim["cpu_s"]))
             self.in_eval = True
             with TickTimer(float(lim["call_timeout_s"]), float(lim["eval_timeout_s"]),
-                           beat=self.beat, wall_factor=float(lim.get("wall_factor", 10.0))
+                           beat=self.beat, wall_factor=float(lim.get("wall_factor", WALL_FACTOR))
                            ) as timer:
                 timer.phase = "executing the module body (imports and constants)"
                 timer.start_call()
@@ -383,7 +384,14 @@ class _Worker:
 #: Seconds past ``call_timeout_s`` (CPU) before the server kills a child stuck in one call (the
 #: child's own timer answers first for Python-level loops, with the candidate's line).
 CALL_GRACE_S = 0.5
+#: Seconds past the wall-clock backstop (``wall_factor * eval_timeout_s``) before the server
+#: kills a child (its CPU time is capped by RLIMIT_CPU, ``cpu_s``).
+EVAL_GRACE_S = 1.0
+WATCH_TICK_S = 0.05
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+#: Largest JSON header a child may send (bytes); nesting deeper than this is malformed.
+MAX_CHILD_HEADER = 1 << 20
+MAX_HEADER_DEPTH = 8
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -394,13 +402,6 @@ def _cpu_seconds(pid: int) -> float | None:
         return (int(fields[11]) + int(fields[12])) / _CLK_TCK
     except (OSError, IndexError, ValueError):
         return None
-#: Seconds past the wall-clock backstop (``wall_factor * eval_timeout_s``) before the server
-#: kills a child (its CPU time is capped by RLIMIT_CPU, ``cpu_s``).
-EVAL_GRACE_S = 1.0
-WATCH_TICK_S = 0.05
-#: Largest JSON header a child may send (bytes); nesting deeper than this is malformed.
-MAX_CHILD_HEADER = 1 << 20
-MAX_HEADER_DEPTH = 8
 
 
 def _reap(pid: int, deadline: float) -> int:

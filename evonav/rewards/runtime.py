@@ -1,5 +1,6 @@
 """Running a validated candidate in the current process: restricted execution, the time limits
-of :mod:`evonav.rewards.timers` (re-exported here), output checks and exception -> :class:`CandidateError` translation.
+of :mod:`evonav.rewards.timers` (re-exported here), output checks and exception ->
+:class:`CandidateError` translation.
 
 This is shared by the sandbox worker (:mod:`evonav.rewards._worker`), the in-process guard for
 RL training (:class:`evonav.rewards.sandbox.GuardedReward`) and the trusted in-process
