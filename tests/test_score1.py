@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.stats import spearmanr
@@ -102,7 +104,7 @@ def test_constant_frames_treatment():
     const = [np.zeros(2)] * 3
     # frame 1: rules constant -> skipped; frame 2: reward constant -> constant_reward_score
     assert scenario_score(fr, const, K1) == 0.0
-    assert scenario_score(fr, const, RulesConfig(key=K1.key, bins=(), constant_reward_score=-0.5)) == -0.5
+    assert scenario_score(fr, const, replace(K1, constant_reward_score=-0.5)) == -0.5
     with pytest.raises(ValueError, match="unknown components"):
         RulesConfig(key=("speed",))
 

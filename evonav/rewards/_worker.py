@@ -10,7 +10,8 @@ The server itself never executes candidate code. It watches each child: a call t
 one C routine past the per-call limit (no Python-level timer can interrupt it; the child's own
 CPU time, read from ``/proc``, with a wall-clock backstop of ``wall_factor`` times the limit) or
 an evaluation past its wall-clock backstop is SIGKILLed and reported as ``timeout``; a child
-that dies is a ``crash`` naming the signal. It reads at most a bounded reply from the child and checks it before relaying.
+that dies is a ``crash`` naming the signal. It reads at most a bounded reply from the child and
+checks it before relaying.
 
 Protocol (fd 0 in, a private dup of fd 1 out; fd 1 itself is pointed at stderr so nothing else
 can write into the channel):

@@ -40,7 +40,8 @@ from evonav.data.frames import ScenarioFrames, frames_from_episodes  # noqa: F40
 #: human so far, m, capped at ``gap_cap``).
 KEY_COMPONENTS = ("succeeded", "progress", "not_collided", "neg_time", "neg_intrusion", "min_gap")
 DEFAULT_KEY = ("succeeded", "not_collided", "progress", "neg_intrusion", "min_gap", "neg_time")
-#: Bin widths of the default key (sorted by component, as :meth:`RulesConfig.from_dict` stores them).
+#: Bin widths of the default key (sorted by component, as :meth:`RulesConfig.from_dict` stores
+#: them).
 DEFAULT_BINS = (("min_gap", 0.1), ("neg_intrusion", 0.5), ("progress", 1.0))
 #: The outcome tiers alone (the default until the Stage III measurement of docs/score1.md).
 OUTCOME_KEY = ("succeeded", "not_collided", "progress")

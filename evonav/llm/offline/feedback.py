@@ -212,11 +212,11 @@ def reflect(ranked: Sequence[tuple[str, Genome | None, str]], memory: str = "") 
 
     Compares how often each component occurs in the better half versus the worse half and how
     the shared hyperparameters differ, and writes parseable guidance lines (see
-    :func:`~evonav.llm.offline.operators.parse_hints`). Long-term memory: ``memory`` is the previous note; its tally (per
-    component, the sum over generations of top-half minus bottom-half frequency) is updated
-    with this generation's differences and carried on in a ``memory: {json}`` line, and
-    components that kept helping (or hurting) over the generations join the guidance even
-    when this generation does not show them."""
+    :func:`~evonav.llm.offline.operators.parse_hints`). Long-term memory: ``memory`` is the
+    previous note; its tally (per component, the sum over generations of top-half minus
+    bottom-half frequency) is updated with this generation's differences and carried on in a
+    ``memory: {json}`` line, and components that kept helping (or hurting) over the generations
+    join the guidance even when this generation does not show them."""
     n = len(ranked)
     if n == 0:
         return memory
