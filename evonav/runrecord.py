@@ -30,6 +30,7 @@ from typing import Any, Iterator
 
 from evonav import __version__
 from evonav import progress as _progress
+from evonav.kernels import kernel_info
 
 #: Packages whose versions every run.json lists.
 TRACKED_PACKAGES = (
@@ -172,6 +173,7 @@ def start_run(outdir: str | os.PathLike, *, stage: str, params: dict[str, Any] |
             "max_rss_mb": None if max_rss_mb is None else round(max_rss_mb, 1),
             "packages": package_versions(),
             "host": host_info(),
+            "compute": kernel_info(),
             "extra": run.extra,
         }
         write_json(outdir / "run.json", record)

@@ -3,11 +3,10 @@
 - On the same weights, the bf16 forward is close to float32 (stated tolerance below), returns
   float32 features and float32 gradients, and really runs in bf16 (not bit-equal).
 - Off is bit-identical to the code before the option: features, gradients and the weights after
-  a tiny training have the SHA-256 digests in ``tests/fixtures/fp32_pin_a91f877.json``, written
-  by :func:`pin_values` / :func:`digests`
-  on the code of commit a91f877 (exact equality: same machine, one torch thread; on another CPU
-  the float32 kernels may round differently and the fixture would need regenerating, see the
-  ``__main__`` block).
+  a tiny training (:func:`pin_values` / :func:`digests`) equal those of the code of commit
+  a91f877, computed in the same run on the same machine (exact equality holds on any CPU), and
+  the digests pinned for this machine's kernel key in ``tests/fixtures/fp32_pins.json``
+  (:mod:`tests.fp32_pins`; another kernel key is skipped with the reason).
 - A tiny bf16 training runs end to end on the simulator; its saved model is float32 and evaluates
   through the project's evaluation path, which runs in float32 even on a bf16 model.
 - Run keys and fingerprints: unchanged when off (pinned), different when on.
@@ -26,7 +25,6 @@ import torch as th
 from evonav.rl.policies import LAPTOP_WIDTHS, PAPER_WIDTHS, CrowdAttnExtractor, RobotHistoryWrapper
 from tests.rl_fakes import FakeCrowdVecEnv, fake_env_factory
 
-FIXTURE = Path(__file__).parent / "fixtures" / "fp32_pin_a91f877.json"
 #: bf16 keeps 8 significant bits (relative rounding 2**-9): features agree with float32 to this
 #: fraction of their largest magnitude (measured: 0.4 %).
 FEATURE_TOL = 0.02
@@ -142,18 +140,34 @@ def test_bf16_policy_heads_stay_fp32_and_evaluation_runs_fp32() -> None:
 
 # ---------------------------------------------------------------------- off = as before
 def test_off_is_bit_identical_to_the_code_before_the_option() -> None:
-    import torch
+    """Same run, same machine: the current code (option off) against commit a91f877's code."""
+    from tests.fp32_pins import BEFORE, old_code_digests
 
-    fixture = json.loads(FIXTURE.read_text())
-    cap = torch.backends.cpu.get_cpu_capability()
-    if fixture.get("cpu_capability") not in (None, cap):
-        pytest.skip(f"pins were made on a {fixture['cpu_capability']} CPU kernel set, this is {cap}: "
-                    "float32 kernels may round differently (regenerate with the __main__ block)")
-    pins = fixture["sha256"]
+    try:
+        old = old_code_digests()
+    except RuntimeError as e:
+        if "git archive" in str(e):
+            pytest.skip(f"commit {BEFORE} is not in this checkout ({e}); the pinned test still runs")
+        raise
     got = digests(pin_values())
-    assert sorted(got) == sorted(pins)
+    assert sorted(got) == sorted(old)
     for k in got:
-        assert got[k] == pins[k], k
+        assert got[k] == old[k], k
+
+
+def test_off_matches_the_pins_for_this_kernel_key() -> None:
+    from evonav.kernels import kernel_key
+    from tests.fp32_pins import load_pins
+
+    key, pins = kernel_key(), load_pins()
+    if key not in pins:
+        pytest.skip(f"no float32 pins for kernel key {key!r} (pinned: {sorted(pins)}); other "
+                    "kernels may round differently: add them with `python -m tests.fp32_pins`")
+    got = digests(pin_values())
+    want = pins[key]["sha256"]
+    assert sorted(got) == sorted(want)
+    for k in got:
+        assert got[k] == want[k], k
 
 
 # ---------------------------------------------------------------- end to end, evaluation
@@ -302,17 +316,3 @@ def test_run_keys_and_fingerprints_unchanged_when_off_and_changed_when_on() -> N
                  lambda: config_from_group(bad, "stage3", **kw)):
         with pytest.raises(ValueError, match="bf16"):
             call()
-
-
-if __name__ == "__main__":  # regenerate the fixture (run on the code the pin is meant to hold)
-    import sys
-
-    th.set_num_threads(1)
-    vals = pin_values()
-    import evonav
-
-    rec = {"made_by": "tests/test_rl_bf16.py __main__", "evonav": str(Path(evonav.__file__).parent),  # edit to the commit
-           "torch": th.__version__, "cpu_capability": th.backends.cpu.get_cpu_capability(),
-           "sha256": digests(vals)}
-    Path(sys.argv[1] if len(sys.argv) > 1 else FIXTURE).write_text(json.dumps(rec, indent=1) + "\n")
-    print({k: v.shape for k, v in vals.items()})

@@ -1,4 +1,7 @@
-"""The fast evaluation path gives the reference path's results, bit for bit.
+"""The fast evaluation path gives the reference path's results: the same outcomes, steps and
+counts in every episode, and every float metric within the kernels' rounding
+(:mod:`tests.float_compare`; the two paths batch the network's rows differently, which on some
+CPUs picks other BLAS kernels, so the last bits of a float may differ).
 
 Reference = what ``evaluate_model`` did before: SB3 ``predict`` on every env slot, 16 slots.
 Fast = the direct no-grad mean-action forward on the active slots only (rows padded to 16), one
@@ -22,6 +25,7 @@ from evonav.rl.train import resolve_sim_config
 from evonav.sim.evaluate import eval_phase_config
 from evonav.sim.manifest import make_manifest
 from evonav.sim.world import World
+from tests.float_compare import assert_episodes_match
 
 FIXTURE = Path(__file__).parent / "fixtures" / "trained_laptop_H5.zip"
 SIM = {"setting": "random", "human_num": 5, "max_human_num": 20}
@@ -43,12 +47,12 @@ def reference() -> pd.DataFrame:
 
 
 @pytest.mark.parametrize("batch_size", [DEFAULT_BATCH_SIZE, 5])
-def test_fast_path_is_bit_identical(reference, batch_size) -> None:
+def test_fast_path_matches_the_reference(reference, batch_size) -> None:
     fast = _policy(direct=True)
     assert fast.direct
     ep, summary = evaluate_model(fast, SEEDS, resolve_sim_config(SIM), human_nums=[5, 20],
                                  batch_size=batch_size)
-    pd.testing.assert_frame_equal(ep, reference, check_exact=True)
+    assert_episodes_match(ep, reference)
     # the episodes are not trivial: several outcomes and lengths
     assert reference["outcome"].nunique() >= 2 and reference["steps"].nunique() > 5
     assert sorted(summary["H"]) == [5, 20]
@@ -94,7 +98,8 @@ def test_torch_threads_are_restored() -> None:
 
 def test_recurrent_predict_path_is_batch_invariant_from_16_slots() -> None:
     """DS-RNN (the protocol's recurrent row) stays on ``predict`` over every slot; with the new
-    default batch its batches are larger, which must not change a number (>= 16 rows)."""
+    default batch its batches are larger, which must not change an outcome or a count, and moves a
+    float metric by no more than the kernels' rounding (>= 16 rows)."""
     from evonav.rl.policies import get_policy_config, wrap_env_for_policy
     from evonav.rl.train import build_model, default_env_factory, get_algo_config
 
@@ -105,4 +110,4 @@ def test_recurrent_predict_path_is_batch_invariant_from_16_slots() -> None:
     seeds = make_manifest("test", 20).seeds
     eps = [evaluate_model(SB3RobotPolicy(model, pcfg), seeds, sim, batch_size=bs,
                           horizon_steps=40)[0] for bs in (16, DEFAULT_BATCH_SIZE)]
-    pd.testing.assert_frame_equal(eps[0], eps[1], check_exact=True)
+    assert_episodes_match(eps[1], eps[0])
