@@ -42,9 +42,10 @@ def sim_config(humans: int) -> object:
 
 def run_one(algo: object, policy: object, humans: int, steps: int, seed: int, every: int,
             episodes: int, outdir: Path, verbose: bool = True, save_model: str | None = None,
-            bf16: bool = False) -> dict:
+            bf16: bool = False, crowd: object = None) -> dict:
     """Train one policy with periodic deterministic evaluation (always float32); return the
-    record. ``bf16``: train with the attention extractor under bf16 autocast."""
+    record. ``bf16``: train with the attention extractor under bf16 autocast. ``crowd``: a crowd
+    schedule (:mod:`evonav.rl.crowd`) for training; the evaluation stays at ``humans``."""
     import tempfile
 
     from evonav.rl.monitor import make_eval_callback
@@ -59,7 +60,8 @@ def run_one(algo: object, policy: object, humans: int, steps: int, seed: int, ev
     cb = make_eval_callback(seeds, sim, pcfg, every, verbose=verbose)
     with tempfile.TemporaryDirectory(prefix="evonav-learn-", dir=os.environ.get("TMPDIR")) as tmp:
         res = train_candidate("crowdnav", acfg, pcfg, sim, steps, seed, tmp, callbacks=[cb],
-                              save_model=save_model is not None, log_formats=("csv",), bf16=bf16)
+                              save_model=save_model is not None, log_formats=("csv",), bf16=bf16,
+                              crowd=crowd)
         diag = _sb3_diag(Path(tmp) / "sb3" / "progress.csv")
         if save_model is not None and res.model_path:
             import shutil
@@ -67,7 +69,8 @@ def run_one(algo: object, policy: object, humans: int, steps: int, seed: int, ev
             shutil.copy2(res.model_path, save_model)
     return {"humans": humans, "seed": seed, "steps": steps, "every": every,
             "episodes": episodes, "algo": acfg.to_dict(), "policy": pcfg.to_dict(),
-            "wall_s": res.wall_s, "env_steps": res.env_steps, "rows": cb.rows, "sb3": diag,
+            "wall_s": res.wall_s, "cpu_s": res.cpu_s, "env_steps": res.env_steps,
+            "crowd": res.extra.get("crowd"), "rows": cb.rows, "sb3": diag,
             "train_curve": res.curve, "precision": res.extra.get("precision", "fp32")}
 
 

@@ -209,7 +209,7 @@ def test_eval_callback_during_a_flat_training_sees_the_dict_curve(tmp_path) -> N
         r = train_candidate("crowdnav", algo, "crowdnav_laptop", None, 256, 0, tmp_path / str(flat),
                             env_factory=fake_env_factory, log_formats=(), callbacks=[cb], flat_obs=flat)
         assert r.ok
-        rows[flat] = [{k: v for k, v in row.items() if k != "wall_s"} for row in cb.rows]
+        rows[flat] = [{k: v for k, v in row.items() if k not in ("wall_s", "cpu_s")} for row in cb.rows]
     assert len(rows[True]) >= 2 and json.dumps(rows[False]) == json.dumps(rows[True])  # NaN == NaN
 
 

@@ -4,7 +4,8 @@
 Each row of :attr:`EvalCurveCallback.rows`::
 
     env_steps        env-steps taken so far (all envs)
-    wall_s           seconds since training started
+    wall_s           seconds since training started (evaluations excluded)
+    cpu_s            CPU seconds of this process since training started (evaluations excluded)
     SR CR TR         deterministic evaluation on the fixed seeds (fractions)
     NT               mean navigation time of the successes (s)
     mean_speed       mean commanded speed ||mean action|| (m/s, before the env's 1 m/s norm
@@ -69,7 +70,9 @@ def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, ever
             self.every = max(1, int(every))
             self._next = 0
             self._t0 = time.perf_counter()
+            self._c0 = time.process_time()
             self._eval_s = 0.0
+            self._eval_cpu = 0.0
             self._outs: list[str] = []
 
         def _on_step(self) -> bool:
@@ -90,7 +93,7 @@ def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, ever
                 self.evaluate()
 
         def evaluate(self) -> dict[str, float]:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             probe = _SpeedProbe(SB3RobotPolicy(self.model, policy_cfg, name="eval"))
             _, summ = evaluate_model(probe, list(seeds), sim_cfg, batch_size=batch_size)
             s = summ.iloc[0]
@@ -99,6 +102,7 @@ def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, ever
             n = max(1, len(o))
             row = {"env_steps": float(self.num_timesteps),
                    "wall_s": round(time.perf_counter() - self._t0 - self._eval_s, 2),
+                   "cpu_s": round(time.process_time() - self._c0 - self._eval_cpu, 2),
                    "SR": float(s["SR"]), "CR": float(s["CR"]), "TR": float(s["TR"]),
                    "NT": float(s["NT"]), "mean_speed": float(norms.mean()),
                    "std": policy_std(self.model), "train_episodes": float(len(o)),
@@ -107,6 +111,7 @@ def make_eval_callback(seeds: Sequence[int], sim_cfg: Any, policy_cfg: Any, ever
             self._outs = []
             self.rows.append(row)
             self._eval_s += time.perf_counter() - t
+            self._eval_cpu += time.process_time() - c
             if verbose:
                 print("  ".join(f"{k}={v:.3g}" for k, v in row.items()), flush=True)
             return row

@@ -69,6 +69,7 @@ def train_candidate(
     callbacks: Sequence[Any] = (),
     flat_obs: bool = False,
     bf16: bool = False,
+    crowd: Any = None,
 ) -> TrainResult:
     """Train a fresh policy for ``steps`` env-steps with the reward ``reward_spec``.
 
@@ -99,6 +100,10 @@ def train_candidate(
         as ``extra["precision"]`` ("fp32" | "bf16-autocast"); the saved model is float32. For a
         policy without the attention extractor (DS-RNN) the training stays float32 and
         ``extra["bf16_skipped"]`` says why.
+    :param crowd: crowd sizes during training (:mod:`evonav.rl.crowd`: a
+        :class:`~evonav.rl.crowd.CrowdSchedule` or its spec): mixed densities and / or a
+        curriculum; None = every env at ``sim_cfg.human_num`` (the plain env, as before).
+        Recorded as ``extra["crowd"]`` and the phase switches as ``extra["crowd_switches"]``.
     :return: :class:`TrainResult`; a failing candidate gives ``ok=False`` and its ``failure``.
     :raises ValueError: on bad configuration (before any training starts).
     """
@@ -128,11 +133,17 @@ def train_candidate(
     set_random_seed(int(seed))
     sim = resolve_sim_config(sim_cfg) if env_factory is None else sim_cfg
     factory = env_factory or default_env_factory
+    from evonav.rl.crowd import crowd_setup
+
+    factory, crowd_cb, crowd_spec = crowd_setup(crowd, factory, env_factory is not None)
+    callbacks = [*callbacks, *([crowd_cb] if crowd_cb is not None else [])]
 
     result = TrainResult(ok=True, reward=spec.name, reward_kind=spec.kind, algo=acfg.algo,
                          policy=pcfg.name, seed=int(seed), device=device, outdir=str(outdir),
                          extra={"algo_config": acfg.to_dict(), "policy_config": pcfg.to_dict(),
                                 "steps_requested": steps})
+    if crowd_spec is not None:
+        result.extra["crowd"] = crowd_spec
     cand_errors = candidate_error_types()
     t0, c0 = time.perf_counter(), time.process_time()
     model = None
@@ -186,6 +197,8 @@ def train_candidate(
         if not cb.rows or (cb._eps and cb.num_timesteps - last >= cb.interval / 2):
             cb.flush()  # a final row only when it covers at least half an interval
         result.curve = cb.rows
+        if crowd_cb is not None:
+            result.extra["crowd_switches"] = [list(x) for x in crowd_cb.switches]
         if ccb is not None:
             from evonav.rl.components import finish
 

@@ -1,0 +1,197 @@
+"""Which training recipe learns 20-human crowds? SR at 20 humans against env-steps and CPU-seconds.
+
+    .venv/bin/python benchmarks/crowd_recipe.py --rows shape_128x16,curr_5_10_20 --seeds 0
+    .venv/bin/python benchmarks/crowd_recipe.py --rows all --seeds 0,1,2 --steps 3000000
+    .venv/bin/python benchmarks/crowd_recipe.py --table-only          # reprint from recorded runs
+
+Every row trains the laptop network (``crowdnav_laptop``) on CrowdNav++'s reward, random
+setting, from scratch, and every ``--every`` env-steps evaluates it deterministically at **20
+humans** on the first ``--episodes`` seeds of the ``val`` manifest
+(:func:`evonav.rl.monitor.make_eval_callback`). Rows differ from ``base`` (today's ``ppo_laptop``:
+16 envs x 64 steps, 4 epochs of batch 256, lr 3e-4, reward scaling, timeouts bootstrapped, all
+envs at 20 humans) in one group of settings each:
+
+* rollout shape: envs per process x steps per env, at equal batch (1024) and at larger batch;
+* crowd: a curriculum over crowd size (5 -> 10 -> 20) and mixed sizes in one vectorised env
+  (:mod:`evonav.rl.crowd`), against 20 from scratch;
+* update: epochs, minibatch size, a linear learning-rate anneal (SB3 schedule), a KL target.
+
+A run's record (``<out>/<row>_s<seed>.json``: checkpoints with SR/CR/TR, CPU-seconds of training
+excluding evaluation, SB3's approx-KL / clip fraction / std every 10th update) is written when it
+ends; recorded runs are not repeated. The table gives, per row, mean ± std over the recorded
+seeds of SR at the last checkpoint and at fixed env-step marks, and env-steps per CPU-second.
+Nothing is asserted; the default recipe is chosen from this table (``docs/fidelity.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from learning import run_one  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+EVAL_HUMANS = 20
+
+#: row -> (algo overrides of ppo_laptop, crowd schedule spec or None, what it tests)
+ROWS: dict[str, tuple[dict[str, Any], str | None, str]] = {
+    "base": ({}, None, "ppo_laptop: 16x64, 4 epochs x 4 minibatches (256), all at 20"),
+    "shape_64x16": ({"num_envs": 64, "n_steps": 16}, None, "64 envs x 16 steps (batch 1024)"),
+    "shape_128x16": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8}, None,
+                     "128 x 16 (batch 2048, minibatch 256)"),
+    "shape_256x8": ({"num_envs": 256, "n_steps": 8, "n_minibatches": 8}, None,
+                    "256 x 8 (batch 2048, minibatch 256)"),
+    "shape_128x16_mb512": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 4}, None,
+                           "128 x 16, minibatch 512"),
+    "shape_128x16_e2": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 4, "n_epochs": 2}, None,
+                        "128 x 16, 2 epochs of minibatch 512"),
+    "curr_5_10_20": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8},
+                     "0:5;600000:10;1200000:20", "128 x 16, curriculum 5 -> 10 (600k) -> 20 (1.2M)"),
+    "mix_5_10_20": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8}, "0:5=0.25,10=0.25,20=0.5",
+                    "128 x 16, mixed crowds: 25 % at 5, 25 % at 10, 50 % at 20"),
+    "curr_mix": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8},
+                 "0:5=0.5,10=0.5;600000:5=0.2,10=0.3,20=0.5;1200000:10=0.25,20=0.75",
+                 "128 x 16, mixed crowds shifting towards 20"),
+    "shape_128x16_kl": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "target_kl": 0.02},
+                        None, "128 x 16, KL target 0.02"),
+    "shape_128x16_lr": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8,
+                         "learning_rate": 3e-4, "_anneal": True}, None,
+                        "128 x 16, lr 3e-4 annealed linearly to 0"),
+}
+
+MARKS = (500_000, 1_000_000, 2_000_000, 3_000_000)
+
+
+def algo_of(row: str) -> Any:
+    """The AlgoConfig of a row (the anneal is applied by :func:`run_row`)."""
+    from evonav.rl.algo import get_algo_config
+
+    over = {k: v for k, v in ROWS[row][0].items() if not k.startswith("_")}
+    return get_algo_config({"preset": "ppo_laptop", **over})
+
+
+def run_row(row: str, steps: int, seed: int, every: int, episodes: int, outdir: Path) -> dict:
+    over, crowd, _ = ROWS[row]
+    algo = algo_of(row)
+    if over.get("_anneal"):
+        _patch_anneal(algo.learning_rate)
+    try:
+        rec = run_one(algo, "crowdnav_laptop", EVAL_HUMANS, steps, seed, every, episodes, outdir,
+                      crowd=crowd)
+    finally:
+        _unpatch_anneal()
+    rec.update(row=row, what=ROWS[row][2], anneal=bool(over.get("_anneal")))
+    return rec
+
+
+_ORIG: dict[str, Any] = {}
+
+
+def _patch_anneal(lr0: float) -> None:
+    """Linear lr anneal to 0 over the run: SB3 takes a schedule ``f(progress_remaining)``;
+    ``build_model`` passes the float, so the benchmark swaps in the schedule here."""
+    import evonav.rl.model as m
+
+    _ORIG["build"] = m.build_model
+
+    def build(algo: Any, policy: Any, env: Any, **kw: Any) -> Any:
+        model = _ORIG["build"](algo, policy, env, **kw)
+        model.learning_rate = lambda p: lr0 * p
+        model._setup_lr_schedule()
+        return model
+
+    m.build_model = build
+    import evonav.rl.train as t
+
+    t.build_model = build
+
+
+def _unpatch_anneal() -> None:
+    if "build" in _ORIG:
+        import evonav.rl.model as m
+        import evonav.rl.train as t
+
+        m.build_model = t.build_model = _ORIG.pop("build")
+
+
+def _sr_at(rec: dict, mark: int) -> float:
+    rows = [r for r in rec["rows"] if r["env_steps"] <= mark * 1.02]
+    return rows[-1]["SR"] if rows and rows[-1]["env_steps"] >= mark * 0.9 else float("nan")
+
+
+def _ms(xs: list[float]) -> str:
+    xs = [x for x in xs if np.isfinite(x)]
+    if not xs:
+        return "   -     "
+    return f"{np.mean(xs):.2f}±{np.std(xs):.2f}" if len(xs) > 1 else f"{xs[0]:.2f}     "
+
+
+def table(outdir: Path, rows: list[str]) -> str:
+    lines = [f"{'row':<20} {'n':>2} {'steps':>9} {'SR last':>10} {'CR':>5} {'TR':>5} "
+             + " ".join(f"{'SR@' + f'{m / 1e6:g}M':>10}" for m in MARKS)
+             + f" {'best':>5} {'steps/CPU-s':>11} {'CPU-s':>6}  what"]
+    for r in rows:
+        recs = [json.loads(p.read_text()) for p in sorted(outdir.glob(f"{r}_s*.json"))]
+        if not recs:
+            continue
+        last = [x["rows"][-1] for x in recs]
+        cpu = [x["rows"][-1].get("cpu_s", x.get("cpu_s")) for x in recs]
+        rate = [x["rows"][-1]["env_steps"] / c for x, c in zip(recs, cpu) if c]
+        lines.append(
+            f"{r:<20} {len(recs):>2} {np.mean([x['env_steps'] for x in recs]):>9,.0f} "
+            f"{_ms([x['SR'] for x in last]):>10} {np.mean([x['CR'] for x in last]):>5.2f} "
+            f"{np.mean([x['TR'] for x in last]):>5.2f} "
+            + " ".join(f"{_ms([_sr_at(x, m) for x in recs]):>10}" for m in MARKS)
+            + f" {np.mean([max(y['SR'] for y in x['rows']) for x in recs]):>5.2f}"
+            f" {np.mean(rate):>11,.0f} {np.mean(cpu):>6.0f}  {ROWS[r][2]}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rows", default="all")
+    ap.add_argument("--steps", type=int, default=3_000_000)
+    ap.add_argument("--every", type=int, default=250_000)
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "crowd_recipe"))
+    ap.add_argument("--table-only", action="store_true")
+    args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    rows = list(ROWS) if args.rows == "all" else [r.strip() for r in args.rows.split(",")]
+    bad = [r for r in rows if r not in ROWS]
+    if bad:
+        print(f"unknown rows {bad}; choose from {list(ROWS)}", file=sys.stderr)
+        return 2
+    outdir = Path(args.out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    if not args.table_only:
+        for r in rows:
+            for s in [int(x) for x in args.seeds.split(",")]:
+                path = outdir / f"{r}_s{s}.json"
+                if path.exists():
+                    continue
+                print(f"== {r}: seed {s}, {args.steps:,} env-steps", flush=True)
+                t = time.perf_counter()
+                rec = run_row(r, args.steps, s, args.every, args.episodes, outdir)
+                rec["total_wall_s"] = round(time.perf_counter() - t, 1)
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(rec))
+                os.replace(tmp, path)
+    print(f"SR at {EVAL_HUMANS} humans, val, deterministic; mean±std over seeds")
+    print(table(outdir, rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,290 @@
+"""Training crowds of several sizes: mixed densities in one vectorised env, and a curriculum
+over crowd size (issue 25).
+
+A :class:`CrowdSchedule` is a list of phases; phase ``i`` starts at ``start`` env-steps (all envs
+together) and splits the ``num_envs`` training envs over crowd sizes by ``mix``
+(``{human_num: share}``). One phase with one size is plain training at that size; one phase with
+several sizes is a mixed-density env; several phases are a curriculum (e.g. 5 -> 10 -> 20).
+
+:class:`MixedCrowdVecEnv` is the VecEnv: one batched :class:`~evonav.sim.env.CrowdNavVecEnv` per
+crowd size (a :class:`~evonav.sim.world.World`'s arrays are sized by its crowd), concatenated in
+a fixed order (sizes ascending), all padded to the same ``max_human_num`` so the observation space
+is the plain env's. Each group draws its training scenarios from its own seed stream, derived from
+(training seed, phase, group), inside the training block of the seed manifest.
+
+:func:`curriculum_callback` switches phases at update boundaries: when the env-steps taken reach a
+phase's ``start``, the env is rebuilt with the new split and reset (the episodes in flight are
+dropped, as a restart at the new density would). The phase is a function of the model's
+``num_timesteps`` only, so a training resumed from a checkpoint (``learn(...,
+reset_num_timesteps=False)``) continues in the phase it had reached.
+
+Spec forms (params.yaml ``crowd:``, CLI ``--crowd``)::
+
+    [{"from": 0, "humans": {5: 1}}, {"from": 1000000, "humans": {10: 1}}, {"from": 2000000, "humans": {20: 1}}]
+    "0:5;1000000:10;2000000:20"          # the same curriculum
+    "0:5=0.25,10=0.25,20=0.5"            # one phase, mixed densities (shares of num_envs)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+
+@dataclass(frozen=True)
+class CrowdPhase:
+    """From ``start`` env-steps on, ``mix`` = ((human_num, share), ...), sizes ascending."""
+
+    start: int
+    mix: tuple[tuple[int, float], ...]
+
+    def counts(self, num_envs: int) -> tuple[tuple[int, int], ...]:
+        """Envs per crowd size for ``num_envs`` envs (largest remainder; every size with a
+        positive share gets at least one env while envs last)."""
+        shares = np.array([s for _, s in self.mix], float)
+        raw = shares / shares.sum() * num_envs
+        n = np.floor(raw).astype(int)
+        n[(n == 0) & (shares > 0)] = 1
+        while n.sum() > num_envs:
+            n[int(np.argmax(n))] -= 1
+        order = np.argsort(-(raw - np.floor(raw)), kind="stable")
+        for i in order:
+            if n.sum() >= num_envs:
+                break
+            n[i] += 1
+        return tuple((h, int(c)) for (h, _), c in zip(self.mix, n) if c > 0)
+
+
+@dataclass(frozen=True)
+class CrowdSchedule:
+    """Phases of crowd sizes by env-steps (see the module docstring)."""
+
+    phases: tuple[CrowdPhase, ...]
+
+    def __post_init__(self) -> None:
+        if not self.phases:
+            raise ValueError("a crowd schedule needs at least one phase")
+        if self.phases[0].start != 0:
+            raise ValueError("the first crowd phase must start at 0 env-steps")
+        starts = [p.start for p in self.phases]
+        if starts != sorted(set(starts)):
+            raise ValueError(f"crowd phase starts must increase strictly, got {starts}")
+        for p in self.phases:
+            if not p.mix or any(h < 1 or s <= 0 for h, s in p.mix):
+                raise ValueError(f"crowd phase {p}: human_num >= 1 and shares > 0 needed")
+
+    @property
+    def max_human_num(self) -> int:
+        return max(h for p in self.phases for h, _ in p.mix)
+
+    @property
+    def final_human_num(self) -> int:
+        """The largest crowd of the last phase (the density the training ends at)."""
+        return max(h for h, _ in self.phases[-1].mix)
+
+    def phase_at(self, env_steps: int) -> int:
+        """Index of the phase in force after ``env_steps`` env-steps."""
+        return max(i for i, p in enumerate(self.phases) if p.start <= env_steps)
+
+    def to_spec(self) -> list[dict[str, Any]]:
+        return [{"from": p.start, "humans": {int(h): float(s) for h, s in p.mix}}
+                for p in self.phases]
+
+    def label(self) -> str:
+        return ";".join(f"{p.start}:" + ",".join(f"{h}={s:g}" for h, s in p.mix)
+                        for p in self.phases)
+
+
+def _phase(start: Any, humans: Any) -> CrowdPhase:
+    if isinstance(humans, Mapping):
+        mix = {int(h): float(s) for h, s in humans.items()}
+    elif isinstance(humans, (int, np.integer)):
+        mix = {int(humans): 1.0}
+    else:
+        raise ValueError(f"crowd phase humans must be a number or {{human_num: share}}, got {humans!r}")
+    return CrowdPhase(int(float(start)), tuple(sorted(mix.items())))
+
+
+def parse_schedule(spec: Any) -> CrowdSchedule | None:
+    """A :class:`CrowdSchedule` from a spec (module docstring); None / "" / [] -> None (train at
+    the simulator config's own ``human_num``)."""
+    if spec is None or isinstance(spec, CrowdSchedule):
+        return spec
+    if isinstance(spec, str):
+        spec = spec.strip()
+        if not spec:
+            return None
+        phases = []
+        for part in spec.split(";"):
+            start, _, rest = part.partition(":")
+            if not rest:
+                raise ValueError(f"crowd spec {part!r}: expected 'from:humans'")
+            mix: dict[int, float] = {}
+            for item in rest.split(","):
+                h, _, s = item.partition("=")
+                mix[int(h)] = float(s) if s else 1.0
+            phases.append(_phase(start, mix))
+        return CrowdSchedule(tuple(phases))
+    if isinstance(spec, Sequence):
+        if not spec:
+            return None
+        return CrowdSchedule(tuple(_phase(p["from"], p["humans"]) for p in spec))
+    raise TypeError(f"crowd schedule must be a string, a list of phases or None, got {spec!r}")
+
+
+def group_seed(seed: int, phase: int, group: int) -> int:
+    """The seed stream of crowd group ``group`` in phase ``phase`` of training seed ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(phase), int(group)]).generate_state(1)[0])
+
+
+class MixedCrowdVecEnv(VecEnv):
+    """``num_envs`` training envs split over crowd sizes (one batched env per size).
+
+    Args:
+        sim_cfg: the simulator's ``SimConfig``; each group gets it with its ``human_num``
+            (``max_human_num`` is raised to the schedule's largest crowd if needed).
+        num_envs: total envs.
+        reward: the env's ``reward=`` (a builtin name or a callable; each group wraps its own).
+        seed: training seed (SB3's ``seed()`` replaces it, as for the plain env).
+        schedule: the :class:`CrowdSchedule`; the env starts in ``phase``.
+
+    Env ``i``'s crowd size is :attr:`human_nums` ``[i]``; groups are contiguous, sizes ascending.
+    """
+
+    def __init__(self, sim_cfg: Any, num_envs: int, reward: Any, seed: int,
+                 schedule: CrowdSchedule, phase: int = 0) -> None:
+        from evonav.sim.env import action_space, observation_space
+
+        hmax = max(int(sim_cfg.max_human_num), schedule.max_human_num)
+        self.sim_cfg = sim_cfg.replace(max_human_num=hmax)
+        self.schedule = schedule
+        self.reward = reward
+        self.base_seed = int(seed)
+        self.groups: list[Any] = []
+        self.phase = -1
+        self.render_mode = None
+        super().__init__(int(num_envs), observation_space(self.sim_cfg),
+                         action_space(self.sim_cfg))
+        self.set_phase(phase)
+
+    def set_phase(self, phase: int) -> None:
+        """Rebuild the groups for ``phase`` (call :meth:`reset` before stepping again)."""
+        from evonav.sim.env import CrowdNavVecEnv
+
+        for g in self.groups:
+            g.close()
+        counts = self.schedule.phases[phase].counts(self.num_envs)
+        self.groups = [CrowdNavVecEnv(n, self.sim_cfg.replace(human_num=h), reward=self.reward,
+                                      seed=group_seed(self.base_seed, phase, gi))
+                       for gi, (h, n) in enumerate(counts)]
+        self.human_nums = np.concatenate([np.full(n, h) for h, n in counts])
+        self._bounds = np.cumsum([0] + [n for _, n in counts])
+        self.phase = int(phase)
+
+    def _cat(self, parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def reset(self) -> dict[str, np.ndarray]:
+        return self._cat([g.reset() for g in self.groups])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions).reshape(self.num_envs, -1)
+        for g, lo, hi in zip(self.groups, self._bounds[:-1], self._bounds[1:]):
+            g.step_async(a[lo:hi])
+
+    def step_wait(self):  # type: ignore[override]
+        outs = [g.step_wait() for g in self.groups]
+        infos = [i for o in outs for i in o[3]]
+        return (self._cat([o[0] for o in outs]), np.concatenate([o[1] for o in outs]),
+                np.concatenate([o[2] for o in outs]), infos)
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:  # type: ignore[override]
+        """Restart every group's stream from ``seed`` (rebuilds the current phase)."""
+        if seed is not None:
+            self.base_seed = int(seed)
+            self.set_phase(self.phase)
+        return [seed] * self.num_envs
+
+    def close(self) -> None:
+        for g in self.groups:
+            g.close()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None,
+                   **method_kwargs: Any) -> list[Any]:
+        fn = getattr(self, method_name)
+        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+def find_mixed(venv: Any) -> MixedCrowdVecEnv | None:
+    """The :class:`MixedCrowdVecEnv` under a chain of VecEnv wrappers, or None."""
+    while venv is not None:
+        if isinstance(venv, MixedCrowdVecEnv):
+            return venv
+        venv = getattr(venv, "venv", None)
+    return None
+
+
+def curriculum_callback(schedule: CrowdSchedule) -> Any:
+    """SB3 callback that puts the env in the phase of the model's ``num_timesteps`` at the start
+    of training and at every update boundary (see the module docstring). ``switches`` lists
+    ``(env_steps, phase)`` of every switch made."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CrowdCurriculumCallback(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.switches: list[tuple[int, int]] = []
+
+        def _sync(self) -> None:
+            env = find_mixed(self.model.get_env())
+            if env is None:
+                raise RuntimeError("crowd curriculum: the training env is not a MixedCrowdVecEnv")
+            want = schedule.phase_at(int(self.model.num_timesteps))
+            if want == env.phase:
+                return
+            env.set_phase(want)
+            self.model._last_obs = self.model.get_env().reset()
+            self.model._last_episode_starts = np.ones(env.num_envs, bool)
+            self.switches.append((int(self.model.num_timesteps), want))
+
+        def _on_training_start(self) -> None:
+            self._sync()
+
+        def _on_rollout_start(self) -> None:
+            self._sync()
+
+        def _on_step(self) -> bool:
+            return True
+
+    return CrowdCurriculumCallback()
+
+
+def crowd_setup(crowd: Any, factory: Any, custom_factory: bool) -> tuple[Any, Any, Any]:
+    """``(env_factory, callback or None, spec or None)`` for :func:`~evonav.rl.train.
+    train_candidate`'s ``crowd`` argument; no schedule leaves the factory as it is."""
+    sched = parse_schedule(crowd)
+    if sched is None:
+        return factory, None, None
+    if custom_factory:
+        raise ValueError("crowd schedules build their own env: pass crowd or env_factory, not both")
+
+    def mixed_factory(sim_cfg: Any, num_envs: int, reward: Any, seed: int) -> MixedCrowdVecEnv:
+        return MixedCrowdVecEnv(sim_cfg, num_envs, reward, seed, sched)
+
+    return mixed_factory, curriculum_callback(sched), sched.to_spec()
+
+
+__all__ = ["crowd_setup", "CrowdPhase", "CrowdSchedule", "parse_schedule", "group_seed", "MixedCrowdVecEnv",
+           "find_mixed", "curriculum_callback"]
