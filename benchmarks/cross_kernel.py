@@ -71,7 +71,8 @@ def compare(a: pd.DataFrame, b: pd.DataFrame, h: int) -> dict:
     diff = np.where(np.isnan(diff), 0.0, diff)
     return {"episodes": len(a), "outcome_changed": int((a["outcome"] != b["outcome"]).sum()),
             "steps_changed": int((a["steps"] != b["steps"]).sum()),
-            "float_differs": int((diff > 0).any(axis=1).sum()), "max_abs_diff": float(diff.max())}
+            "float_differs": int((diff > 0).any(axis=1).sum()), "max_abs_diff": float(diff.max()),
+            "max_col": floats[int(np.argmax(diff.max(axis=0)))]}
 
 
 def main() -> None:
@@ -99,14 +100,14 @@ def main() -> None:
         same_w = meta["native"]["weights"] == meta["portable"]["weights"]
         lines.append(f"retrained weights bit-identical across families: {same_w}")
         lines.append(f"{'part':<10} {'H':>3} {'episodes':>8} {'outcome≠':>9} {'steps≠':>7} "
-                     f"{'float≠':>7} {'max |Δ|':>10}")
+                     f"{'float≠':>7} {'max |Δ|':>10}  in column")
         for part in ("fixture", "retrained"):
             a, b = (pd.read_csv(res[f] / f"{part}.csv") for f in ("native", "portable"))
             for h in HS:
                 c = compare(a, b, h)
                 lines.append(f"{part:<10} {h:>3} {c['episodes']:>8} {c['outcome_changed']:>9} "
                              f"{c['steps_changed']:>7} {c['float_differs']:>7} "
-                             f"{c['max_abs_diff']:>10.3g}")
+                             f"{c['max_abs_diff']:>10.3g}  {c['max_col']}")
     text = "\n".join(lines) + "\n"
     print(text)
     Path(args.out).write_text(text)

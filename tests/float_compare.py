@@ -16,6 +16,11 @@ length, jerk) adds at most 197 such per-step errors, so even with every error of
 moves by about ``197 * 8 * u`` = 1e-4 relative: that is :data:`RTOL`. Measured: 2e-8 relative
 (errors of random sign), so a real change of behaviour, which moves a metric by far more, still
 fails. ``ATOL`` (1e-6, in the metric's own unit) is for values near zero.
+
+This tolerance is for two code paths on one CPU, where only the row batching differs. Between two
+kernel *families* the whole forward rounds differently at every step, and over a long 20-human
+episode the trajectories drift further apart (up to 1.3e-2 m of path length, no outcome changed:
+``benchmarks/results/cross_kernel.txt``); that comparison is a benchmark, not a test.
 """
 
 from __future__ import annotations

@@ -37,3 +37,33 @@ def test_write_json_is_atomic(tmp_path: Path):
     write_json(f, {"a": 1})
     assert json.loads(f.read_text()) == {"a": 1}
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_run_json_records_the_kernels(tmp_path: Path):
+    """run.json says which float kernels ran (docs/fidelity.md "What reproduces where")."""
+    import subprocess
+    import sys
+
+    import torch
+
+    from evonav.kernels import kernel_info, kernel_key
+
+    with start_run(tmp_path, stage="t", params={"preset": "smoke"}):
+        pass
+    comp = json.loads((tmp_path / "run.json").read_text())["compute"]
+    assert comp["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert comp["torch"] == torch.__version__ and comp["blas"] == "mkl" and comp["mkl"]
+    assert comp["cpu"]["vendor"] and isinstance(comp["cpu"]["flags"], list)
+    key = kernel_key()
+    assert key.startswith(f"torch={torch.__version__};cap={comp['cpu_capability']};")
+    # a process that never imported torch says so instead of importing it
+    out = subprocess.run([sys.executable, "-c", "import json, sys; from evonav.kernels import "
+                          "kernel_info; i = kernel_info(); print(json.dumps([i['torch'], "
+                          "'torch' in sys.modules]))"], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == ["not imported by this process", False]
+    # a kernel switch is part of the key
+    env_key = subprocess.run([sys.executable, "-c", "from evonav.kernels import kernel_key; "
+                              "print(kernel_key())"], capture_output=True, text=True, check=True,
+                             env={**__import__("os").environ, "ATEN_CPU_CAPABILITY": "default"})
+    assert "cap=DEFAULT" in env_key.stdout and "ATEN_CPU_CAPABILITY=default" in env_key.stdout
+    assert kernel_info(import_torch=True)["cpu"] == comp["cpu"]

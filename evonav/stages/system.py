@@ -7,6 +7,7 @@ import platform
 from pathlib import Path
 from typing import Any
 
+from evonav.kernels import kernel_info
 from evonav.runrecord import host_info, package_versions, start_run, write_json
 
 
@@ -47,6 +48,7 @@ def collect_system_info() -> dict[str, Any]:
             "num_threads": torch.get_num_threads(),
         },
         "numpy_blas": None,
+        "compute": kernel_info(import_torch=True),
         "packages": package_versions(),
     }
     try:
