@@ -155,6 +155,36 @@ def table(outdir: Path, rows: list[str]) -> str:
     return "\n".join(lines)
 
 
+def plot(outdir: Path, rows: list[str], path: Path) -> None:
+    """SR at 20 humans against env-steps and against training CPU-seconds, one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, r in enumerate(rows):
+        for j, p in enumerate(sorted(outdir.glob(f"{r}_s*.json"))):
+            rec = json.loads(p.read_text())
+            xs = [x["env_steps"] / 1e6 for x in rec["rows"]]
+            cs = [x.get("cpu_s", np.nan) / 3600 for x in rec["rows"]]
+            sr = [x["SR"] for x in rec["rows"]]
+            kw = dict(color=colors[i % len(colors)], label=r if j == 0 else None, lw=1.4)
+            axes[0].plot(xs, sr, **kw)
+            axes[1].plot(cs, sr, **kw)
+    axes[0].set_xlabel("env-steps (M)")
+    axes[1].set_xlabel("training CPU-hours (evaluation excluded)")
+    axes[0].set_ylabel(f"SR at {EVAL_HUMANS} humans (val, deterministic)")
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.set_ylim(0, 1)
+    axes[0].legend(fontsize=8, loc="upper left")
+    fig.suptitle("crowd_recipe: laptop network, CrowdNav++ reward, random setting")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rows", default="all")
@@ -164,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "crowd_recipe"))
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--plot", action="store_true", help="also write <out>/curves.png")
     args = ap.parse_args(argv)
     import torch
 
@@ -189,7 +220,13 @@ def main(argv: list[str] | None = None) -> int:
                 tmp.write_text(json.dumps(rec))
                 os.replace(tmp, path)
     print(f"SR at {EVAL_HUMANS} humans, val, deterministic; mean±std over seeds")
-    print(table(outdir, rows))
+    text = table(outdir, rows)
+    print(text)
+    if args.table_only:
+        (outdir / "table.txt").write_text(f"SR at {EVAL_HUMANS} humans, val ({args.episodes} "
+                                          f"episodes), deterministic; mean±std over seeds\n{text}\n")
+    if args.plot:
+        plot(outdir, rows, outdir / "curves.png")
     return 0
 
 

@@ -140,3 +140,57 @@ def test_train_candidate_records_the_schedule(tmp_path) -> None:
     with pytest.raises(ValueError, match="crowd"):
         train_candidate("crowdnav", algo, "crowdnav_laptop", None, 64, 0, tmp_path / "x",
                         env_factory=fake_env_factory, crowd="0:5")
+
+
+# ------------------------------------------------------------------ params -> configs -> tasks
+def test_crowd_reaches_every_training_config_and_changes_keys_only_when_set() -> None:
+    from evonav.params import load_preset
+    from evonav.rl.protocol import config_from_params, run_key
+    from evonav.rl.protocol_plan import Method
+    from evonav.rl.workers import TrainTask
+    from evonav.search.refine import config_from_group
+    from evonav.search.reward_design import training_config
+
+    spec = parse_schedule("0:5;1000:20").to_spec()
+    t = TrainTask(task_id="t", reward="crowdnav", algo="ppo_paper", policy="crowdnav_paper",
+                  sim={"human_num": 5}, steps=100, seed=0, outdir="x")
+    tc = TrainTask(**{**t.__dict__, "crowd": "0:5;1000:20"})
+    assert t.fingerprint() == TrainTask(**{**t.__dict__, "crowd": None}).fingerprint()
+    assert tc.fingerprint() != t.fingerprint() and tc.crowd == spec
+    assert "crowd" not in t.train_kwargs() and tc.train_kwargs()["crowd"] == spec
+    with pytest.raises(ValueError):
+        TrainTask(**{**t.__dict__, "crowd": "0:5;0:20"})
+
+    p = load_preset("laptop")
+    m = Method("crowdnav", "CrowdNav++", "builtin:crowdnav", "crowdnav_laptop")
+    base = config_from_params(p)
+    assert base.train_crowd is None and "train_crowd" not in base.recipe(m)
+    q = {**p, "stage3": {**p["stage3"], "crowd": "0:5;1000:20"}}
+    on = config_from_params(q)  # final_eval takes its recipe group's crowd
+    assert on.train_crowd == spec and on.recipe(m)["train_crowd"] == spec
+    assert run_key(on, "d", m, "random", 1000, "c") != run_key(base, "d", m, "random", 1000, "c")
+    kw = dict(algo="ppo_laptop", policy="crowdnav_laptop", horizon_steps=None)
+    assert config_from_group(q, "stage3", **kw).crowd == spec
+    assert "crowd" not in config_from_group(p, "stage3", **kw).fingerprint()
+    assert config_from_group(q, "stage3", **kw).fingerprint() != \
+        config_from_group(p, "stage3", **kw).fingerprint()
+    for stage in ("eureka", "card"):  # the reward-design baselines train with Stage III's recipe
+        assert training_config(q, stage, "random").crowd == spec
+        assert "crowd" not in training_config(p, stage, "random").fingerprint()
+    bad = {**p, "stage3": {**p["stage3"], "crowd": "5:5"}}
+    with pytest.raises(ValueError, match="stage3.crowd"):
+        config_from_group(bad, "stage3", **kw)
+
+
+def test_crowd_schedule_runs_in_a_confined_worker(tmp_path) -> None:
+    from evonav.rl.workers import TrainTask, run_trainings
+
+    t = TrainTask(task_id="c", reward="crowdnav",
+                  algo={"preset": "ppo_laptop", "num_envs": 4, "n_steps": 32, "n_epochs": 1,
+                        "n_minibatches": 2},
+                  policy="crowdnav_laptop", sim={"human_num": 5}, steps=384, seed=0,
+                  outdir=str(tmp_path / "c"), options={"log_formats": [], "save_model": False},
+                  crowd="0:5;256:10")
+    r = run_trainings([t], max_workers=1, checkpoint_dir=tmp_path / "ckpt", timeout_s=300)["c"]
+    assert r.ok, r.failure
+    assert r.extra["crowd"] == t.crowd and r.extra["crowd_switches"] == [[256, 1]]

@@ -70,7 +70,8 @@ def _train(cfg: ProtocolConfig, runs: Sequence[Run], log: Callable[[str], None])
                        steps=cfg.steps_for(r.method),
                        seed=r.seed, outdir=str(r.folder / "train"), device=cfg.device,
                        flat_obs=bool(cfg.flat_obs),
-                       bf16=bool(cfg.bf16) and bf16_applies(r.method.policy))
+                       bf16=bool(cfg.bf16) and bf16_applies(r.method.policy),
+                       crowd=cfg.train_crowd)
              for r in runs]
     if tasks:
         log(f"final_eval: {len(tasks)} trainings to run or resume ({cfg.workers} workers)")

@@ -80,7 +80,9 @@ class ProtocolConfig:
     observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
     the cache key); bf16: bf16 autocast of the attention extractor in training
     (:mod:`evonav.rl.precision`; changes the trained weights, so part of the cache key when true
-    for a policy it applies to).
+    for a policy it applies to); train_crowd: crowd sizes during training
+    (:mod:`evonav.rl.crowd` spec; None = every env at ``train_human_num``; part of the recipe and
+    the cache key when set).
     """
 
     train_seeds: tuple[int, ...]
@@ -101,8 +103,12 @@ class ProtocolConfig:
     preset: str = "?"
     flat_obs: bool = False
     bf16: bool = False
+    train_crowd: Any = None
 
     def __post_init__(self) -> None:
+        from evonav.rl.crowd_schedule import crowd_spec
+
+        object.__setattr__(self, "train_crowd", crowd_spec(self.train_crowd, "final_eval.crowd"))
         if not self.train_seeds or len(set(self.train_seeds)) != len(self.train_seeds):
             raise ValueError(f"final_eval.train_seeds must be distinct and non-empty, got "
                              f"{list(self.train_seeds)}")
@@ -118,9 +124,11 @@ class ProtocolConfig:
         and run keys."""
         from evonav.rl.train import get_algo_config
 
-        return {"algo": get_algo_config(self.algo).to_dict(),
-                "train_steps": self.steps_for(method),
-                "train_human_num": int(self.train_human_num)}
+        rec = {"algo": get_algo_config(self.algo).to_dict(), "train_steps": self.steps_for(method),
+               "train_human_num": int(self.train_human_num)}
+        if self.train_crowd is not None:  # absent when unset: keys as before the option
+            rec["train_crowd"] = self.train_crowd
+        return rec
 
     def steps_for(self, method: Method | None) -> int:
         return int(method.train_steps if method is not None and method.train_steps
@@ -205,7 +213,8 @@ def search_seeds(params: Mapping[str, Any]) -> tuple[int, ...]:
 def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
     """``final_eval`` group on top of the recipe group it names (``recipe: stage3``): null
     entries take the recipe's ``train_steps``, ``algo``, ``human_num`` (training crowd),
-    ``human_nums``, ``timeout_s``, ``device``, ``flat_obs`` and ``bf16``; ``episodes`` null = ``eval.episodes``,
+    ``human_nums``, ``timeout_s``, ``device``, ``flat_obs``, ``bf16`` and ``crowd`` (crowd sizes in
+    training, :mod:`evonav.rl.crowd`); ``episodes`` null = ``eval.episodes``,
     the evaluation batch is ``eval.batch_size``; the
     sandbox limits are the top-level ``sandbox`` group under ``final_eval.sandbox``."""
     fe = dict(params["final_eval"])
@@ -230,7 +239,7 @@ def config_from_params(params: Mapping[str, Any]) -> ProtocolConfig:
         device=str(pick("device", default="cpu")), cache_dir=str(fe.get("cache_dir", "runs/final_eval")),
         preset=str(params.get("preset", "?")),
         flat_obs=_flag(pick("flat_obs", default=False), "flat_obs"),
-        bf16=_flag(pick("bf16", default=False), "bf16"))
+        bf16=_flag(pick("bf16", default=False), "bf16"), train_crowd=pick("crowd"))
 
 
 def _flag(v: Any, name: str) -> bool:

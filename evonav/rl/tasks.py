@@ -44,6 +44,9 @@ class TrainTask:
         flat_obs: train on flat observations (:mod:`evonav.rl.flatobs`; speed only).
         bf16: bf16 autocast of the attention extractor (:mod:`evonav.rl.precision`; changes
             the numbers: part of the fingerprint when true).
+        crowd: crowd sizes during training (:mod:`evonav.rl.crowd` spec: mixed densities and / or
+            a curriculum); None = every env at ``sim["human_num"]``. Part of the fingerprint
+            when set.
     """
 
     task_id: str
@@ -58,8 +61,14 @@ class TrainTask:
     device: str = "cpu"
     flat_obs: bool = False
     bf16: bool = False
+    crowd: Any = None
 
     def __post_init__(self) -> None:
+        from evonav.rl.crowd_schedule import parse_schedule
+
+        if self.crowd is not None:  # validated early, in the parent; kept as its JSON spec
+            sched = parse_schedule(self.crowd)
+            object.__setattr__(self, "crowd", None if sched is None else sched.to_spec())
         for k in ("flat_obs", "bf16"):
             if not isinstance(getattr(self, k), bool):
                 raise ValueError(f"TrainTask.{k} must be true or false, got {getattr(self, k)!r}")
@@ -76,7 +85,9 @@ class TrainTask:
 
     def train_kwargs(self) -> dict[str, Any]:
         """Keyword arguments for ``train_candidate`` beyond the positional ones."""
-        flags = {k: True for k in ("flat_obs", "bf16") if getattr(self, k)}
+        flags: dict[str, Any] = {k: True for k in ("flat_obs", "bf16") if getattr(self, k)}
+        if self.crowd is not None:
+            flags["crowd"] = self.crowd
         return {"device": self.device, **flags, **dict(self.options)}
 
     def to_dict(self) -> dict[str, Any]:
@@ -87,12 +98,12 @@ class TrainTask:
 
     def fingerprint(self) -> str:
         """SHA-256 of the task's full content (a changed task never reuses an old checkpoint).
-        The default device ("cpu"), ``flat_obs`` false and ``bf16`` false are left out, so
-        checkpoints from before those fields still match."""
+        The default device ("cpu"), ``flat_obs`` false, ``bf16`` false and ``crowd`` None are
+        left out, so checkpoints from before those fields still match."""
         d = self.to_dict()
         if d.get("device") == "cpu":
             d.pop("device")
-        for k in ("flat_obs", "bf16"):
+        for k in ("flat_obs", "bf16", "crowd"):
             if not d.get(k):
                 d.pop(k, None)
         blob = json.dumps(d, sort_keys=True, default=repr)

@@ -68,7 +68,9 @@ class RefineConfig:
     ``eval.batch_size``; speed only, not part of the fingerprint); flat_obs: train on flat
     observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
     the fingerprint); bf16: bf16 autocast of the attention extractor in training
-    (:mod:`evonav.rl.precision`; changes results: in the fingerprint when true).
+    (:mod:`evonav.rl.precision`; changes results: in the fingerprint when true); crowd: crowd
+    sizes during training (:mod:`evonav.rl.crowd` spec; None = every env at ``human_nums[0]``;
+    in the fingerprint when set).
     """
 
     stage: str = "stage2"
@@ -94,8 +96,12 @@ class RefineConfig:
     eval_batch_size: int = EVAL_BATCH_SIZE
     flat_obs: bool = False
     bf16: bool = False
+    crowd: Any = None
 
     def __post_init__(self) -> None:
+        from evonav.rl.crowd_schedule import crowd_spec
+
+        object.__setattr__(self, "crowd", crowd_spec(self.crowd, f"{self.stage}.crowd"))
         if self.rounds < 1 or self.train_steps < 1 or self.eval_episodes < 1:
             raise ValueError("rounds, train_steps and eval_episodes must be >= 1")
         if not self.train_seeds or not self.human_nums:
@@ -111,6 +117,8 @@ class RefineConfig:
             d.pop(k)
         if not self.train_bf16:  # absent when off: fingerprints as before the option
             d.pop("bf16")
+        if self.crowd is None:
+            d.pop("crowd")
         return json.loads(json.dumps(d, default=repr))
 
     @property
@@ -145,6 +153,7 @@ def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, polic
                         revert_z=float(s.get("revert_z", 1.0)),
                         device=str(s.get("device", "cpu")),
                         flat_obs=_flag(s, "flat_obs", stage), bf16=_flag(s, "bf16", stage),
+                        crowd=s.get("crowd"),
                         eval_batch_size=int((params.get("eval") or {}).get("batch_size")
                                             or EVAL_BATCH_SIZE),
                         seed=int(params.get("seed", 0)))

@@ -33,7 +33,7 @@ def training_tasks(cfg: RefineConfig, pop: Sequence[Individual], round_dir: Path
                       algo=cfg.algo, policy=cfg.policy, sim=sim,
                       steps=int(cfg.train_steps), seed=int(s),
                       outdir=str(round_dir / ind.id / f"seed{s}"), device=cfg.device,
-                      flat_obs=bool(cfg.flat_obs), bf16=cfg.train_bf16)
+                      flat_obs=bool(cfg.flat_obs), bf16=cfg.train_bf16, crowd=cfg.crowd)
             for ind in pop for s in cfg.train_seeds]
 
 

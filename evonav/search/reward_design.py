@@ -74,6 +74,12 @@ class TrainingConfig:
     eval_batch_size: int = EVAL_BATCH_SIZE
     flat_obs: bool = False
     bf16: bool = False
+    crowd: Any = None
+
+    def __post_init__(self) -> None:
+        from evonav.rl.crowd_schedule import crowd_spec
+
+        object.__setattr__(self, "crowd", crowd_spec(self.crowd, f"{self.stage}.crowd"))
 
     def fingerprint(self) -> dict[str, Any]:
         d = asdict(self)
@@ -81,6 +87,8 @@ class TrainingConfig:
             d.pop(k)
         if not self.train_bf16:  # absent when off: fingerprints as before the option
             d.pop("bf16")
+        if self.crowd is None:
+            d.pop("crowd")
         return json.loads(json.dumps(d, default=repr))
 
     @property
@@ -109,7 +117,8 @@ def training_config(params: Mapping[str, Any], stage: str, setting: str) -> Trai
                           ray_address=r["ray_address"],
                           eval_batch_size=int((params.get("eval") or {}).get("batch_size")
                                               or EVAL_BATCH_SIZE),
-                          flat_obs=bool(s3.get("flat_obs", False)), bf16=_bf16(s3))
+                          flat_obs=bool(s3.get("flat_obs", False)), bf16=_bf16(s3),
+                          crowd=g.get("crowd", s3.get("crowd")))
 
 
 def _bf16(s3: Mapping[str, Any]) -> bool:
@@ -171,7 +180,7 @@ def train_all(cfg: TrainingConfig, cands: Sequence[tuple[str, str]], round_dir: 
                        algo=cfg.algo, policy=cfg.policy, sim=cfg.sim_dict(),
                        steps=int(cfg.train_steps), seed=int(s),
                        outdir=str(round_dir / cid / f"seed{s}"), flat_obs=bool(cfg.flat_obs),
-                       bf16=cfg.train_bf16)
+                       bf16=cfg.train_bf16, crowd=cfg.crowd)
              for cid, src in cands for s in cfg.train_seeds]
     if not tasks:
         return {}
