@@ -55,6 +55,8 @@ ROWS: dict[str, tuple[dict[str, Any], str | None, str]] = {
                         "128 x 16, 2 epochs of minibatch 512"),
     "curr_5_10_20": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8},
                      "0:5;600000:10;1200000:20", "128 x 16, curriculum 5 -> 10 (600k) -> 20 (1.2M)"),
+    "curr_e2": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 4, "n_epochs": 2},
+                "0:5;600000:10;1200000:20", "curriculum 5 -> 10 -> 20, 2 epochs of minibatch 512"),
     "mix_5_10_20": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8}, "0:5=0.25,10=0.25,20=0.5",
                     "128 x 16, mixed crowds: 25 % at 5, 25 % at 10, 50 % at 20"),
     "curr_mix": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8},
