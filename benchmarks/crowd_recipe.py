@@ -136,24 +136,81 @@ def _ms(xs: list[float]) -> str:
     return f"{np.mean(xs):.2f}±{np.std(xs):.2f}" if len(xs) > 1 else f"{xs[0]:.2f}     "
 
 
+def partial_from_log(log: Path, outdir: Path) -> list[str]:
+    """Write ``<row>_s<seed>.partial.json`` for every run of ``log`` (this script's printed
+    progress) that has no finished record: its checkpoints so far, marked ``"partial": true``.
+    Returns the files written."""
+    written, cur, rows = [], None, []
+
+    def flush() -> None:
+        if cur is None or not rows:
+            return
+        row, seed = cur
+        if (outdir / f"{row}_s{seed}.json").exists():
+            return
+        path = outdir / f"{row}_s{seed}.partial.json"
+        path.write_text(json.dumps({"row": row, "seed": seed, "what": ROWS[row][2], "partial": True,
+                                    "env_steps": rows[-1]["env_steps"], "rows": rows}))
+        written.append(str(path))
+
+    for line in log.read_text().splitlines():
+        if line.startswith("== "):
+            flush()
+            name, _, rest = line[3:].partition(": seed ")
+            cur, rows = (name, int(rest.split(",")[0])), []
+        elif cur is not None and line.startswith("env_steps="):
+            rows.append({k: float(v) for k, v in (x.split("=") for x in line.split())})
+    flush()
+    return written
+
+
+def import_learning(outdir: Path) -> list[str]:
+    """Record the issue-11 runs of ``benchmarks/results/learning/laptop_H20_s*.json`` (today's
+    ``ppo_laptop`` at 20 humans, 3M env-steps, 50 ``val`` episodes per checkpoint) as ``base``."""
+    out = []
+    for p in sorted((ROOT / "benchmarks" / "results" / "learning").glob("laptop_H20_s*.json")):
+        rec = json.loads(p.read_text())
+        dst = outdir / f"base_s{rec['seed']}.json"
+        if not dst.exists():
+            rec.update(row="base", what=ROWS["base"][2],
+                       source=f"{p.relative_to(ROOT)}, {rec['episodes']} val episodes, no CPU-s")
+            dst.write_text(json.dumps(rec))
+            out.append(str(dst))
+    return out
+
+
+def load_runs(outdir: Path, row: str) -> list[dict]:
+    """The recorded runs of ``row``: finished ones, and unfinished ones (``.partial.json``) for
+    seeds with no finished record."""
+    done = {p.name[:-5]: p for p in outdir.glob(f"{row}_s*.json") if not p.name.endswith(".partial.json")}
+    part = {p.name[:-13]: p for p in outdir.glob(f"{row}_s*.partial.json")}
+    paths = sorted(done.values()) + sorted(p for k, p in part.items() if k not in done)
+    return [json.loads(p.read_text()) for p in paths]
+
+
 def table(outdir: Path, rows: list[str]) -> str:
     lines = [f"{'row':<20} {'n':>2} {'steps':>9} {'SR last':>10} {'CR':>5} {'TR':>5} "
              + " ".join(f"{'SR@' + f'{m / 1e6:g}M':>10}" for m in MARKS)
              + f" {'best':>5} {'steps/CPU-s':>11} {'CPU-s':>6}  what"]
     for r in rows:
-        recs = [json.loads(p.read_text()) for p in sorted(outdir.glob(f"{r}_s*.json"))]
+        recs = load_runs(outdir, r)
         if not recs:
             continue
+        part = any(x.get("partial") for x in recs)
+        for x in recs:
+            x.setdefault("env_steps", x["rows"][-1]["env_steps"])
         last = [x["rows"][-1] for x in recs]
-        cpu = [x["rows"][-1].get("cpu_s", x.get("cpu_s")) for x in recs]
-        rate = [x["rows"][-1]["env_steps"] / c for x, c in zip(recs, cpu) if c]
+        cpu = [x["rows"][-1].get("cpu_s", x.get("cpu_s")) or np.nan for x in recs]
+        rate = [x["rows"][-1]["env_steps"] / c for x, c in zip(recs, cpu)]
         lines.append(
             f"{r:<20} {len(recs):>2} {np.mean([x['env_steps'] for x in recs]):>9,.0f} "
             f"{_ms([x['SR'] for x in last]):>10} {np.mean([x['CR'] for x in last]):>5.2f} "
             f"{np.mean([x['TR'] for x in last]):>5.2f} "
             + " ".join(f"{_ms([_sr_at(x, m) for x in recs]):>10}" for m in MARKS)
             + f" {np.mean([max(y['SR'] for y in x['rows']) for x in recs]):>5.2f}"
-            f" {np.mean(rate):>11,.0f} {np.mean(cpu):>6.0f}  {ROWS[r][2]}")
+            f" {np.mean(rate):>11,.0f} {np.mean(cpu):>6.0f}  {ROWS[r][2]}"
+            + ("  [unfinished: stopped before its last checkpoint]" if part else "")
+            + (f"  [{recs[0]['source']}]" if recs[0].get("source") else ""))
     return "\n".join(lines)
 
 
@@ -167,8 +224,7 @@ def plot(outdir: Path, rows: list[str], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, r in enumerate(rows):
-        for j, p in enumerate(sorted(outdir.glob(f"{r}_s*.json"))):
-            rec = json.loads(p.read_text())
+        for j, rec in enumerate(load_runs(outdir, r)):
             xs = [x["env_steps"] / 1e6 for x in rec["rows"]]
             cs = [x.get("cpu_s", np.nan) / 3600 for x in rec["rows"]]
             sr = [x["SR"] for x in rec["rows"]]
@@ -197,6 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "crowd_recipe"))
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--plot", action="store_true", help="also write <out>/curves.png")
+    ap.add_argument("--import-learning", action="store_true",
+                    help="record benchmarks/results/learning/laptop_H20_s*.json as row base")
+    ap.add_argument("--from-log", action="append", default=[],
+                    help="record the unfinished runs of this progress log as <row>_s<seed>."
+                         "partial.json (repeatable)")
     args = ap.parse_args(argv)
     import torch
 
@@ -208,6 +269,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     outdir = Path(args.out)
     outdir.mkdir(parents=True, exist_ok=True)
+    if args.import_learning:
+        for w in import_learning(outdir):
+            print(f"imported: {w}")
+    for log in args.from_log:
+        for w in partial_from_log(Path(log), outdir):
+            print(f"unfinished run recorded: {w}")
     if not args.table_only:
         for r in rows:
             for s in [int(x) for x in args.seeds.split(",")]:
