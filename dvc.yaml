@@ -275,7 +275,7 @@ stages:
         - evonav/rl
         - evonav/sim
         - evonav/rewards
-        - out/eureka/${item}/best/reward.py
+        - out/eureka/${item}/best
       params:
         - preset
         - sim
@@ -306,7 +306,7 @@ stages:
         - evonav/rl
         - evonav/sim
         - evonav/rewards
-        - out/card/${item}/best/reward.py
+        - out/card/${item}/best
       params:
         - preset
         - sim

@@ -112,6 +112,7 @@ eureka:                   # Eureka baseline; laptop/smoke = the published protoc
   iterations: 2           # I (paper: 5; the released config.yaml defaults differ: 1 x 3)
   samples: 2              # K reward samples per iteration (paper: 16)
   context: iteration      # iteration (previous iteration's best, released code) | global (best so far)
+  on_few_valid: fail      # no sample ever trained: fail (refuse, with the reasons) | continue (finish without a winner; final_eureka says so)
 
 card:                     # CARD baseline; 10 x 1/18 iterations floored at 2 (the least that runs TPE); bank = 100 x stage3.eval_episodes factor
   iterations: 2           # paper preset: 10 (count unconfirmed; the released code declares reflection_num 10)
@@ -121,6 +122,7 @@ card:                     # CARD baseline; 10 x 1/18 iterations floored at 2 (th
   log_points: 5           # process-feedback points over training
   log_interval: 10        # steps between lines of trajectory / preference feedback
   max_tries: 3            # Coder answers per iteration until the code is valid
+  on_few_valid: fail      # no iteration ever scored: fail (refuse, with the reasons) | continue (finish without a winner; final_card says so)
 
 llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers
   proposer: offline       # offline | openai

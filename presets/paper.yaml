@@ -112,6 +112,7 @@ eureka:                   # Eureka baseline; paper = the published protocol (Eur
   iterations: 5           # I (paper: 5; the released config.yaml defaults differ: 1 x 3)
   samples: 16              # K reward samples per iteration (paper: 16)
   context: iteration      # iteration (previous iteration's best, released code) | global (best so far)
+  on_few_valid: fail      # no sample ever trained: fail (refuse, with the reasons) | continue (finish without a winner; final_eureka says so)
 
 card:                     # CARD baseline; same scaling as eureka; trained with the stage3 recipe and train_steps
   iterations: 10           # paper count unconfirmed; 10 = the released code's reflection_num
@@ -121,6 +122,7 @@ card:                     # CARD baseline; same scaling as eureka; trained with 
   log_points: 5           # process-feedback points over training
   log_interval: 10        # steps between lines of trajectory / preference feedback
   max_tries: 10            # Coder answers per iteration until the code is valid
+  on_few_valid: fail      # no iteration ever scored: fail (refuse, with the reasons) | continue (finish without a winner; final_card says so)
 
 llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers
   proposer: offline       # offline | openai

@@ -143,6 +143,7 @@ class CardSearch:
         """(answer text, source, error, tries): ask, and repair invalid code in the history."""
         err: str | None = None
         text = source = ""
+        self._answer_errors: list[str] = []  # every failed answer's error (repairs included)
         for t in range(self.cfg.max_tries):
             (c,) = self.chat.ask(self.history, 1, key=("card", self.tcfg.seed, self.tcfg.setting, k, t),
                                  tags={"stage": self.tcfg.stage, "generation": k,
@@ -152,6 +153,7 @@ class CardSearch:
             source, err = rd.prepare(text, self.checker)
             if err is None:
                 return text, source, None, t + 1
+            self._answer_errors.append(err)
             if t + 1 < self.cfg.max_tries:
                 self.history += [("assistant", text),
                                  ("user", P.EXEC_ERROR.substitute(error=err))]
@@ -222,7 +224,7 @@ class CardSearch:
         it: dict[str, Any] = {"iteration": k, "id": cid, "response": text, "source": source,
                               "valid": err is None, "tries": tries, "error": err, "tpe": None,
                               "trained": False, "success": None, "rates": {}, "costs": [],
-                              "banked": 0}
+                              "banked": 0, "answer_errors": list(self._answer_errors)}
         if err is not None:
             it["feedback"] = P.EXEC_ERROR.substitute(error=err)
             return it
@@ -307,6 +309,28 @@ class CardSearch:
     def best(self) -> dict[str, Any] | None:
         scored = [it for it in self.iterations if it["success"] is not None]
         return max(scored, key=lambda it: (it["success"], -it["iteration"])) if scored else None
+
+    def failures(self) -> tuple[int, list[tuple[str, str]]]:
+        """``(answers tried, repairs included; [(id, error text)] of every failure)``: each
+        answer of an iteration whose code never passed its check (``cd-iKK-tT``), else the
+        iteration's own failure; a reward left untrained because it failed TPE is kind
+        ``tpe_failed``."""
+        out = []
+        for it in self.iterations:
+            if it["success"] is not None:
+                continue
+            errs = it.get("answer_errors") or []
+            if not it["valid"] and errs:  # every answer of the iteration failed its check
+                out += [(f"{it['id']}-t{t}", e) for t, e in enumerate(errs)]
+                continue
+            tpe = it["tpe"] or {}
+            if it["error"] is None and tpe.get("passed") is False:
+                err = (f"tpe_failed: TPE accuracy {tpe.get('accuracy', 0.0):.0%} below the "
+                       f"threshold {self.cfg.threshold:.0%}, not trained")
+            else:
+                err = it["error"] or "not scored"
+            out.append((it["id"], err))
+        return sum(int(it["tries"]) for it in self.iterations), out
 
     def history_rows(self) -> list[dict[str, Any]]:
         return [{"iteration": it["iteration"], "id": it["id"], "valid": it["valid"],

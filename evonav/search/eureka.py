@@ -184,6 +184,13 @@ class EurekaSearch:
             return None
         return max(measured, key=lambda s: (s["success"], -s["iteration"], -s["sample"]))
 
+    def failures(self) -> tuple[int, list[tuple[str, str]]]:
+        """``(answers tried, [(id, error text)] of every sample never measured)`` (what a run
+        without a winner reports, :mod:`evonav.search.no_winner`)."""
+        samples = self.all_samples()
+        return len(samples), [(s["id"], s["error"] or "not measured") for s in samples
+                              if s["success"] is None]
+
     def history_rows(self) -> list[dict[str, Any]]:
         return [{"iteration": s["iteration"], "sample": s["sample"], "id": s["id"],
                  "valid": s["valid"], "trained": s["valid"], "failed": s["success"] is None,

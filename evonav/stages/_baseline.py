@@ -19,10 +19,16 @@ import pandas as pd
 from evonav.llm.conversation import make_chat
 from evonav.runrecord import start_run, write_json
 from evonav.search import reward_design as rd
+from evonav.search import no_winner
 from evonav.stages._common import fingerprint, prepare_persistent_folder
+from evonav.stages._errors import NoValidRewardError
 
 #: Keys of the method's group and of ``stage3`` that do not change results.
-NEUTRAL = ("workers", "backend", "ray_address", "settings")
+NEUTRAL = ("workers", "backend", "ray_address", "settings", "on_few_valid")
+
+#: Per method, the params that give the search more tries (named in the refusal).
+MORE_TRIES = {"eureka": "eureka.samples, eureka.iterations",
+              "card": "card.max_tries, card.iterations"}
 
 
 def default_setting(params: dict[str, Any], stage: str) -> str:
@@ -44,6 +50,7 @@ def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, sett
                  summarise: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
     """Run (or resume) one baseline for one setting and write the outputs listed above."""
     setting = setting or default_setting(params, stage)
+    on_few = no_winner.check_on_few_valid(params[stage].get("on_few_valid"), stage)
     outdir = Path(outdir)
     with start_run(outdir, stage=stage, params=params) as r:
         fp = fingerprint(_result_params(params, stage, setting),
@@ -78,19 +85,39 @@ def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, sett
             "llm_usage": chat.ledger.totals(), "training": asdict(tcfg),
         }
         metrics.update(summarise(search))
+        refusal = None
         if best is not None:
+            no_winner.clear_record(outdir)
             rd.write_best(outdir, best["id"], best["source"], best["success"], stage=stage,
                           setting=setting, preset=params.get("preset"),
                           score_kind=metrics.get("score_kind"))
-        else:  # nothing was measured: no winner to hand over (the protocol shows "missing")
-            for f in ("reward.py", "meta.json"):
-                (outdir / "best" / f).unlink(missing_ok=True)
+        else:  # nothing was measured: no winner to hand over; the record says why
+            refusal = _no_winner(search, outdir, stage, setting, chat)
+            metrics["no_valid_reward"] = str(outdir / "best" / no_winner.RECORD)
         metrics["best_id"] = best["id"] if best else None
         metrics["best_score"] = best["success"] if best else None
+        metrics["on_few_valid"] = on_few
         _plot(hist, outdir / "progress.png", f"{stage} ({setting}, {chat.name})")
         write_json(outdir / "metrics.json", metrics)
         r.extra["metrics"] = metrics
+        if refusal is not None:
+            if on_few == "fail":
+                raise NoValidRewardError(refusal)
+            r.log("finishing without a winner (%s.on_few_valid: continue):\n%s", stage, refusal)
     return metrics
+
+
+def _no_winner(search: Any, outdir: Path, stage: str, setting: str, chat: Any) -> str:
+    """Write the no-winner record and return its message."""
+    method = {"eureka": "Eureka", "card": "CARD"}.get(stage, stage)
+    answers, failures = search.failures()
+    store = getattr(getattr(chat, "backend", None), "store", None)
+    transcript = Path(store.folder) if store is not None else outdir / "llm"
+    text = no_winner.message(method, stage, answers, failures, transcript,
+                             MORE_TRIES.get(stage, f"{stage}.iterations"))
+    no_winner.write_record(outdir, method=method, stage=stage, setting=setting, text=text,
+                           answers=answers, failures=failures, transcript=transcript)
+    return text
 
 
 def _plot(hist: pd.DataFrame, path: Path, title: str) -> None:

@@ -12,4 +12,9 @@ class StageError(RuntimeError):
     """A stage stopped for a reason its message states (e.g. too few valid candidates)."""
 
 
-__all__ = ["StageError"]
+class NoValidRewardError(StageError):
+    """A reward search ended without a valid reward, or a stage needs the winner of a search
+    that found none (the message says which, with the answers tried and where to look)."""
+
+
+__all__ = ["StageError", "NoValidRewardError"]

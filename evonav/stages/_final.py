@@ -33,7 +33,30 @@ from evonav.rl.protocol import (
     config_from_params, methods_from_params, run_protocol, summarize_protocol,
 )
 from evonav.runrecord import start_run, write_json
+from evonav.search import no_winner
 from evonav.stages._common import with_setting
+from evonav.stages._errors import NoValidRewardError, StageError
+
+
+def check_winners(methods: Sequence[Any], settings: Sequence[str]) -> None:
+    """Every file reward of ``methods`` exists in every setting; else the reason: the search
+    that should have written it found no valid reward (its record beside the missing file), or
+    it has not run."""
+    for m in methods:
+        if not m.reward.startswith("file:"):
+            continue
+        for s in settings:
+            path = Path(m.reward[5:].format(setting=s))
+            if path.is_file():
+                continue
+            rec = no_winner.record_for(path)
+            if rec is not None:
+                raise NoValidRewardError(
+                    f"the {m.label} search found no valid reward (see {rec}); its row "
+                    f"({s}) cannot be trained. Re-run that search with a model that writes "
+                    f"valid reward code, or leave the row out.")
+            raise StageError(f"method {m.key} ({s}): no reward file {path}; run the search "
+                             f"stage that writes it first")
 
 
 def run_final_eval(params: dict[str, Any], outdir: str | Path, *, stage: str,
@@ -47,6 +70,7 @@ def run_final_eval(params: dict[str, Any], outdir: str | Path, *, stage: str,
         params = with_setting(params, setting)
     cfg = config_from_params(params)  # typed config, built once here
     ms = methods_from_params(params, methods)
+    check_winners(ms, settings)
     outdir = Path(outdir)
     with start_run(outdir, stage=stage, params=params) as r:
         r.seeds.update({"train": list(cfg.train_seeds), "search_train": list(cfg.search_seeds),

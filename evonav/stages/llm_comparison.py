@@ -10,8 +10,13 @@ CrowdNav++ row is the same protocol run ``baselines_learned`` makes (a cache hit
 
 A configuration whose server does not answer a short ``GET /models`` (``reach_timeout_s``) is
 reported ``not run`` with the reason and never blocks the other rows; one with a ``transcript``
-folder replays it (``llm.mode: replay``) and needs no server. A search that fails (e.g. the
-model never writes valid code) is reported ``failed`` with its message.
+folder replays it (``llm.mode: replay``) and needs no server. A search that fails is reported
+``failed`` with its message. A search that refuses because the model never wrote enough valid
+reward code (Stage I's ``stage1.on_few_valid: fail``) is the row ``no valid reward`` (its
+message in ``runs/<label>/refusal.txt``); the other rows are still made and written, then the
+stage stops with a :class:`~evonav.stages._errors.NoValidRewardError` naming each such run. With
+``stage1.on_few_valid: continue`` Stage I hands on what is valid (the seed at worst) and the row
+says so in its ``reason``.
 
 Outputs: ``llm_comparison.csv`` (one row per configuration + CrowdNav++: model, size, SR ± std
 in percent at ``table_main.human_num``, tokens, cost, status, reason, and the files / run keys
@@ -35,7 +40,12 @@ from evonav.rl.protocol import Method, methods_from_params, run_protocol
 from evonav.rl.protocol import config_from_params as protocol_config
 from evonav.runrecord import start_run, write_json
 from evonav.stages._common import with_setting
+from evonav.stages._errors import NoValidRewardError
 from evonav.stages._reach import server_reachable
+from evonav.stages.stage1 import Stage1HandoffError
+
+#: Status of a row whose search refused for want of valid reward code.
+NO_VALID = "no valid reward"
 
 #: Keys of a run entry that are not ``llm`` keys.
 OWN_KEYS = ("label", "size", "transcript")
@@ -180,6 +190,13 @@ def _one(params: Mapping[str, Any], cc: ComparisonConfig, run: LLMRun, rundir: P
             _stage_module(k).run(search_params(params, run, rundir, k), rundir / f"stage{k}",
                                  setting=cc.setting)
         reward = winner(rundir, cc.stages)
+    except (Stage1HandoffError, NoValidRewardError) as e:  # a row now, a refusal at the end
+        rundir.mkdir(parents=True, exist_ok=True)
+        (rundir / "refusal.txt").write_text(str(e) + "\n")
+        log(f"{run.label}: the search found no valid reward: {e}")
+        return rl.not_run(run, NO_VALID, f"the {run.label} search found no valid reward "
+                          f"(see {rundir / 'refusal.txt'})",
+                          ledgers=rl.ledger_files(rundir, cc.stages))
     except Exception as e:  # a failed search is a row, not the end of the stage
         log(f"{run.label}: search failed: {type(e).__name__}: {e}")
         first = str(e).splitlines()[0][:300] if str(e) else ""
@@ -193,10 +210,46 @@ def _one(params: Mapping[str, Any], cc: ComparisonConfig, run: LLMRun, rundir: P
         return rl.not_run(run, "failed", f"final evaluation failed: {type(e).__name__}: "
                           f"{str(e).splitlines()[0][:300] if str(e) else ''}",
                           ledgers=rl.ledger_files(rundir, cc.stages))
-    return rl.row(run, tidy, rundir / "final" / "tidy.csv", cc.human_num,
-                  rl.ledger_files(rundir, cc.stages), replayed=replayed,
-                  prices=run.llm.get("prices") or (params.get("llm") or {}).get("prices") or {},
-                  winner=str(reward))
+    out = rl.row(run, tidy, rundir / "final" / "tidy.csv", cc.human_num,
+                 rl.ledger_files(rundir, cc.stages), replayed=replayed,
+                 prices=run.llm.get("prices") or (params.get("llm") or {}).get("prices") or {},
+                 winner=str(reward))
+    short = shortfall_note(rundir)
+    if short:
+        out["reason"] = "; ".join(x for x in (out.get("reason"), short) if x)
+    return out
+
+
+def shortfall_note(rundir: Path) -> str:
+    """What a run's row must say when Stage I handed on fewer valid candidates than Stage II
+    takes (``stage1.on_few_valid: continue``); '' when it did not."""
+    p = rundir / "stage1" / "metrics.json"
+    m = json.loads(p.read_text()) if p.is_file() else {}
+    if not m.get("handoff_short"):
+        return ""
+    pop_path = rundir / "stage1" / "population.json"
+    ids = [c["id"] for c in json.loads(pop_path.read_text())["candidates"]] if pop_path.is_file() else []
+    seed_only = bool(ids) and all(i.endswith("-seed") for i in ids)
+    return (f"Stage I found only {len(ids)} valid candidate(s) (stage1.on_few_valid: continue)"
+            + ("; the winner is the seed reward, not one the model wrote" if seed_only else ""))
+
+
+def refusal_message(rows: list[dict[str, Any]], outdir: Path) -> str | None:
+    """The stage's refusal when some run's search found no valid reward (None if none did)."""
+    bad = [r for r in rows if r.get("status") == NO_VALID]
+    if not bad:
+        return None
+    lines = [f"llm_comparison: {len(bad)} of {len(rows) - 1} proposer configuration(s) found no "
+             f"valid reward: {', '.join(r['label'] for r in bad)}."]
+    for r in bad:
+        p = outdir / "runs" / r["label"] / "refusal.txt"
+        text = p.read_text().strip() if p.is_file() else r["reason"]
+        lines += [f"[{r['label']}]", *("  " + ln for ln in text.splitlines())]
+    lines.append(f"The table with every row is written ({outdir / 'llm_comparison.csv'}). To "
+                 f"finish without this refusal, switch those runs' proposer or model in "
+                 f"llm_comparison.runs, or set stage1.on_few_valid: continue (their rows are "
+                 f"then their valid candidates, the seed at worst, and say so).")
+    return "\n".join(lines)
 
 
 def run(params: dict[str, Any], outdir: str | os.PathLike) -> dict[str, Any]:
@@ -227,5 +280,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike) -> dict[str, Any]:
         metrics = rl.headline(table)
         write_json(files["metrics"], metrics)
         r.extra["rows"] = {row["label"]: row["status"] for row in rows}
+        refusal = refusal_message(rows, outdir)
+        if refusal is not None:
+            raise NoValidRewardError(refusal)
     return {"files": {k: str(v) for k, v in files.items()}, "metrics": metrics,
             "table": rl.display(table)}
