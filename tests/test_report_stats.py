@@ -135,4 +135,4 @@ def test_bad_input_is_rejected():
         S.paired_rate_diff(np.zeros((0, 5)), np.zeros((2, 5)))
     with pytest.raises(ValueError, match="0 <= k <= n"):
         S.unpaired_rate_diff([(5, 3)], [(1, 3)])
-    assert S.format_p(0.0004) == "< 0.001" and S.format_p(0.0123) == "0.012"
+    assert S.format_p(0.0004) == "p < 0.001" and S.format_p(0.0123) == "p = 0.012"

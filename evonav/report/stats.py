@@ -18,9 +18,9 @@ at 0.05); without seed effects the two-way resampling counts the episode noise t
 conservative (Owen 2007, "pigeonhole bootstrap"). With 3 seeds nothing can pin the seed
 variance down well: treat p near 0.05 as borderline.
 
-The p-value is two-sided and comes from the same bootstrap, centred at the null (``p = (1 +
-#{|d* - d| >= |d|}) / (R + 1)``), so "the interval excludes 0" and "p < 0.05" agree up to
-Monte-Carlo error. :func:`sign_flip_p` gives the exact (or Monte-Carlo) sign-flip test on the
+The p-value is two-sided and comes from the same bootstrap: twice the smaller share of the
+resampled differences on either side of 0 (add-one), the smallest alpha at which the percentile
+interval excludes 0, so "the 95 % interval excludes 0" and "p < 0.05" agree. :func:`sign_flip_p` gives the exact (or Monte-Carlo) sign-flip test on the
 per-scenario differences as a second reading: it is conditional on the trained policies (it sees
 no seed-to-seed variation), so it answers "do these trained policies differ on these scenarios",
 not "do the methods differ"; with real seed effects it rejects far too often for the latter.
@@ -147,10 +147,10 @@ def paired_rate_diff(a: np.ndarray | Sequence[Sequence[float]],
     boot = (np.einsum("ri,ij,rj->r", wa, ya, ws) - np.einsum("ri,ij,rj->r", wb, yb, ws))
     est = float(xa.mean() - xb.mean())
     iv = _interval(est, boot, level, xa.size + xb.size, _degenerate_words(xa, xb))
-    p = _centred_p(boot, est)
+    p = _percentile_p(boot, est)
     d = xa.mean(axis=0) - xb.mean(axis=0)
     return Comparison(iv, p, "paired bootstrap (scenarios paired, seeds within method), "
-                      "null-centred, two-sided", float(xa.mean()), float(xb.mean()), n,
+                      "percentile p, two-sided", float(xa.mean()), float(xb.mean()), n,
                       xa.shape[0], xb.shape[0], True, sign_flip_p(d, seed=rng))
 
 
@@ -165,13 +165,16 @@ def _inflate_seeds(x: np.ndarray) -> np.ndarray:
     return x + (math.sqrt(s / (s - 1)) - 1.0) * (row - x.mean())
 
 
-def _centred_p(boot: np.ndarray, est: float) -> float:
-    """Two-sided bootstrap p-value of ``est`` = 0: the share of the null-centred bootstrap
-    distribution at least as far from 0 as ``est`` (add-one, so never exactly 0)."""
-    if est == 0.0:
+def _percentile_p(boot: np.ndarray, est: float) -> float:
+    """Two-sided percentile-bootstrap p-value of "the difference is 0": twice the smaller share
+    of the bootstrap distribution on either side of 0 (add-one, capped at 1). It is the
+    smallest alpha whose (1 - alpha) percentile interval excludes 0, so "the 95 % interval
+    excludes 0" and "p < 0.05" agree (up to quantile interpolation)."""
+    if est == 0.0 and np.ptp(boot) == 0.0:
         return 1.0
-    far = np.abs(boot - est) >= abs(est) - 1e-12
-    return float((1 + far.sum()) / (len(boot) + 1))
+    r = len(boot)
+    tail = min(int((boot <= 0.0).sum()), int((boot >= 0.0).sum()))
+    return float(min(1.0, 2.0 * (1 + tail) / (r + 1)))
 
 
 def sign_flip_p(d: Sequence[float] | np.ndarray, *, reps: int = DEFAULT_REPS, exact_max: int = 16,
@@ -214,8 +217,8 @@ def unpaired_rate_diff(counts_a: Sequence[tuple[int, int]], counts_b: Sequence[t
     boot = ba - bb
     est = ra - rb
     iv = _interval(est, boot, level, ea.size + eb.size, _degenerate_words(ea, eb))
-    return Comparison(iv, _centred_p(boot, est), "unpaired bootstrap from per-seed counts "
-                      "(seeds, then episodes, within method), null-centred, two-sided",
+    return Comparison(iv, _percentile_p(boot, est), "unpaired bootstrap from per-seed counts "
+                      "(seeds, then episodes, within method), percentile p, two-sided",
                       ra, rb, int(max(c[1] for c in counts_a)), len(counts_a), len(counts_b),
                       False, None)
 
@@ -268,9 +271,10 @@ def format_interval(iv: Interval, scale: float = 100.0, digits: int = 1) -> str:
 
 
 def format_p(p: float) -> str:
+    """``p = 0.012`` / ``p < 0.001`` / ``p n/a``."""
     if not math.isfinite(p):
-        return "n/a"
-    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+        return "p n/a"
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
 
 
 __all__ = ["Interval", "Comparison", "paired_rate_diff", "sign_flip_p", "unpaired_rate_diff",

@@ -2,7 +2,9 @@
 SR CR TR NT PL ITR SD, both settings) with our held-out numbers beside the paper's
 (params ``table_main``). Code: :mod:`evonav.report.table_main`. Writes ``main_table.csv`` (long:
 one row per setting x method x metric, with its source files and run keys), ``main_table.md``,
-``main_table.tex``, ``per_h.csv``, ``bars.png``/``bars.pdf`` and ``metrics.json``."""
+``main_table.tex``, ``per_h.csv``, ``bars.png``/``bars.pdf``, ``claims.md`` (the comparison
+sentences, :mod:`evonav.report.claims`: paired per-episode statistics from the runs' episode
+tables) and ``metrics.json``."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from typing import Any
 
 import pandas as pd
 
+from evonav.report import claims as cl
 from evonav.report import table_main as tm
 from evonav.runrecord import start_run, write_json
 
@@ -36,13 +39,23 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
         wide = tm.wide_text(long)
         files = {"csv": outdir / "main_table.csv", "md": outdir / "main_table.md",
                  "tex": outdir / "main_table.tex", "per_h": outdir / "per_h.csv",
-                 "figure": outdir / "bars.png", "metrics": outdir / "metrics.json"}
+                 "figure": outdir / "bars.png", "claims": outdir / "claims.md",
+                 "metrics": outdir / "metrics.json"}
         long.to_csv(files["csv"], index=False)
         files["md"].write_text(tm.to_markdown(wide, human_num))
         files["tex"].write_text(tm.to_latex(long, human_num))
         per_h = tm.per_h_summary(tidy, classical)
         per_h.to_csv(files["per_h"], index=False)
         tm.plot_bars(per_h, files["figure"])
+        ceps = root / "out" / "baselines_classical" / "episodes.csv"
+        data = cl.load(tidy_files, cpath, root=root,
+                       classical_episodes=ceps if ceps.is_file() else None)
+        train_h = int((params.get("stage3") or {}).get("human_num") or human_num)
+        hs = [h for h in dict.fromkeys([human_num, train_h]) if (data.rows["H"] == h).any()]
+        settings = [s for s in tm.SETTINGS if (data.rows["setting"] == s).any()]
+        files["claims"].write_text(cl.render(data, settings, hs))
+        r.log("claims: %s statistics from %s", "paired" if data.paired else "unpaired",
+              data.sources)
         metrics = tm.headline(long)
         write_json(files["metrics"], metrics)
         r.extra["missing_rows"] = metrics["missing_rows"]
