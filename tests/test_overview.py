@@ -56,6 +56,7 @@ def _fake_run(root: Path) -> None:
             rows.append({"setting": "random", "method": m, "metric": met, "ours": 10.0 * (k + 1),
                          "ours_std": 1.0, "paper": 20.0, "paper_std": 1.0, "status": "ok"})
     pd.DataFrame(rows).to_csv(tm / "main_table.csv", index=False)
+    (tm / "claims.md").write_text("- EvoNav and ORCA are within noise on SR at H = 20 (p = 0.4).\n")
     _png(tm / "bars.png")
     b = out / "behaviour"
     _run_json(b, "behaviour")
@@ -102,6 +103,7 @@ def test_overview_gathers_present_stages_and_names_missing_ones(tmp_path):
               "Behaviour (trajectory comparison)",
               "Stage I (analytical rules), random"):
         assert "missing (stage not run)" not in body[t], t
+    assert "EvoNav and ORCA are within noise" in body["Main table (paper Table 1)"]  # claims.md
     ab = body["Stage ablation (paper Table 2), random"]
     assert "0.9 (0.95)" in ab and "Full.SR" in ab
     assert "\n### Ablation\n" in ab and "\n#### random\n" in ab  # the stage's headings nest

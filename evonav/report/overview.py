@@ -243,7 +243,11 @@ def main_table_section(root: Path) -> Section:
     f = root / "out/table_main/main_table.md"
     if not f.is_file():
         return _missing("table_main", "Main table (paper Table 1)")
-    return Section("table_main", "Main table (paper Table 1)", text=demote(f.read_text()),
+    text = demote(f.read_text())
+    claims = root / "out/table_main/claims.md"  # comparisons written from the numbers
+    if claims.is_file():
+        text += "\n\n" + claims.read_text()
+    return Section("table_main", "Main table (paper Table 1)", text=text,
                    figures=_figs(root / "out/table_main", ["bars.png"]))
 
 
