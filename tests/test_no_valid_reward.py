@@ -61,7 +61,8 @@ def test_search_refuses_with_the_reasons(name, server, tmp_path):
     msg = str(exc.value)
     assert isinstance(exc.value, StageError)
     assert f"The {label} search ended without a valid reward" in msg
-    answers = len(server.requests) if name == "card" else 2 * 2   # smoke: I = 2, K = 2 (1 request each)
+    # smoke: Eureka I = 2 x K = 2 samples; CARD: one answer per request, repairs included
+    answers = len(server.requests) if name == "card" else 2 * 2
     assert f"none of its {answers} answer(s)" in msg
     assert "syntax x" in msg and "e.g." in msg
     assert f"Transcript: {out / 'llm'}" in msg

@@ -17,18 +17,20 @@ from evonav.report import claims as C
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _write_method(root: Path, key: str, label: str, p_success: np.ndarray, seeds=(1000, 1001, 1002),
-                  setting: str = "random", H: int = 20, rng=None, collide_rest: bool = True):
+def _write_method(root: Path, key: str, label: str, p_success: np.ndarray,
+                  seeds=(1000, 1001, 1002), setting: str = "random", H: int = 20, rng=None,
+                  collide_rest: bool = True):
     """A final-evaluation stage's tidy.csv and its runs' eval/episodes.csv (``seed`` =
     scenario), outcomes drawn per scenario with ``p_success`` (clipped)."""
-    rng = rng or np.random.default_rng(abs(hash(label)) % 2**32)
+    rng = rng or np.random.default_rng(sum(map(ord, label)))
     rows = []
     for s in seeds:
         folder = f"out/final_{key}/{setting}/runs/{key}/{setting}/seed{s}"
         succ = rng.random(len(p_success)) < np.clip(p_success, 0, 1)
         coll = ~succ if collide_rest else np.zeros_like(succ)
         ep = pd.DataFrame({"seed": np.arange(len(p_success)), "setting": setting, "policy": key,
-                           "H": H, "outcome": np.where(succ, "success", np.where(coll, "collision", "timeout")),
+                           "H": H, "outcome": np.where(succ, "success",
+                                                       np.where(coll, "collision", "timeout")),
                            "success": succ, "collision": coll, "timeout": ~succ & ~coll,
                            "train_seed": s, "method": key})
         (root / folder / "eval").mkdir(parents=True, exist_ok=True)
@@ -63,7 +65,8 @@ def test_prose_changes_when_a_difference_crosses_significance(tmp_path):
     assert "beats" not in texts["close"].split("resamples")[1].replace('"Beats" is', "")
     assert "EvoNav beats CrowdNav++ on SR at H = 20 (EvoNav − CrowdNav++ +" in texts["far"]
     assert "within noise" not in texts["far"]
-    assert "Highest SR at H = 20: EvoNav" in texts["far"] and "it beats every other row" in texts["far"]
+    assert "Highest SR at H = 20: EvoNav" in texts["far"]
+    assert "it beats every other row" in texts["far"]
     assert texts["far"].startswith(C.BEGIN) and texts["far"].rstrip().endswith(C.END)
 
 
@@ -94,7 +97,8 @@ def test_missing_episode_tables_fall_back_to_counts(tmp_path):
     rng = np.random.default_rng(4)
     files = [_write_method(tmp_path, "evonav", "EvoNav", base, rng=rng),
              _write_method(tmp_path, "crowdnav", "CrowdNav++", base, rng=rng)]
-    (tmp_path / "out/final_crowdnav/random/runs/crowdnav/random/seed1001/eval/episodes.csv").unlink()
+    run = tmp_path / "out/final_crowdnav/random/runs/crowdnav/random/seed1001"
+    (run / "eval" / "episodes.csv").unlink()
     data, block = _block(tmp_path, files)
     assert not data.paired and "unpaired bootstrap from the per-seed counts" in block
     assert data.rate("EvoNav", "random", 20, "SR") == pytest.approx(

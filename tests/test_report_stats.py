@@ -111,7 +111,8 @@ def test_iqm_and_stratified_bootstrap_against_scipy():
                         vectorized=True, method="percentile", n_resamples=4000,
                         random_state=np.random.default_rng(3)).confidence_interval
     assert ours.estimate == pytest.approx(S.iqm(x))
-    assert ours.lo == pytest.approx(ref.low, abs=0.02) and ours.hi == pytest.approx(ref.high, abs=0.02)
+    assert ours.lo == pytest.approx(ref.low, abs=0.02)
+    assert ours.hi == pytest.approx(ref.high, abs=0.02)
     # stratified: a task whose runs agree contributes no spread
     two = np.column_stack([x[:10, 0], np.full(10, 0.3)])
     agg = S.aggregate_intervals({"m": two}, reps=500)

@@ -20,7 +20,8 @@ variance down well: treat p near 0.05 as borderline.
 
 The p-value is two-sided and comes from the same bootstrap: twice the smaller share of the
 resampled differences on either side of 0 (add-one), the smallest alpha at which the percentile
-interval excludes 0, so "the 95 % interval excludes 0" and "p < 0.05" agree. :func:`sign_flip_p` gives the exact (or Monte-Carlo) sign-flip test on the
+interval excludes 0, so "the 95 % interval excludes 0" and "p < 0.05" agree.
+:func:`sign_flip_p` gives the exact (or Monte-Carlo) sign-flip test on the
 per-scenario differences as a second reading: it is conditional on the trained policies (it sees
 no seed-to-seed variation), so it answers "do these trained policies differ on these scenarios",
 not "do the methods differ"; with real seed effects it rejects far too often for the latter.

@@ -228,7 +228,8 @@ def shortfall_note(rundir: Path) -> str:
     if not m.get("handoff_short"):
         return ""
     pop_path = rundir / "stage1" / "population.json"
-    ids = [c["id"] for c in json.loads(pop_path.read_text())["candidates"]] if pop_path.is_file() else []
+    ids = ([c["id"] for c in json.loads(pop_path.read_text())["candidates"]]
+           if pop_path.is_file() else [])
     seed_only = bool(ids) and all(i.endswith("-seed") for i in ids)
     return (f"Stage I found only {len(ids)} valid candidate(s) (stage1.on_few_valid: continue)"
             + ("; the winner is the seed reward, not one the model wrote" if seed_only else ""))
