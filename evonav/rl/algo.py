@@ -77,7 +77,8 @@ class AlgoConfig:
 #: recipe (issue 11 sweep, docs/fidelity.md "Training recipe and speed"): lr 3e-4, 16 envs x 64
 #: steps, 4 epochs of batch 256, rewards scaled by the running return std, timeouts bootstrapped;
 #: "ppo_laptop_v0" = the laptop recipe before issue 11 (no reward scaling, timeouts terminal);
-#: "a2c_proxy" = SB3's A2C defaults (RMSprop lr 7e-4, n_steps 5) on 8 envs.
+#: "ppo_crowd" = ppo_laptop with 128 envs x 16 steps and 8 minibatches (issue 25, docs/fidelity.md
+#: "Training at 20 humans"); "a2c_proxy" = SB3's A2C defaults (RMSprop lr 7e-4, n_steps 5) on 8 envs.
 ALGO_PRESETS: dict[str, AlgoConfig] = {
     "ppo_paper": AlgoConfig(),
     "ppo_laptop": AlgoConfig(num_envs=16, n_steps=64, n_epochs=4, n_minibatches=4,
@@ -85,6 +86,11 @@ ALGO_PRESETS: dict[str, AlgoConfig] = {
                              bootstrap_timeouts=True),
     "ppo_laptop_v0": AlgoConfig(num_envs=16, n_steps=64, n_epochs=4, n_minibatches=4,
                                 learning_rate=3e-4, clip_range_vf=None),
+    # issue 25: the rollout shape of the best 20-human runs (benchmarks/crowd_recipe.py): 128 envs x
+    # 16 steps, 4 epochs of minibatch 256; pair it with a crowd schedule (param `crowd`)
+    "ppo_crowd": AlgoConfig(num_envs=128, n_steps=16, n_epochs=4, n_minibatches=8,
+                            learning_rate=3e-4, clip_range_vf=None, normalize_reward=True,
+                            bootstrap_timeouts=True),
     "a2c_proxy": AlgoConfig(algo="a2c", num_envs=8, n_steps=5, n_epochs=1, n_minibatches=1,
                             learning_rate=7e-4, gae_lambda=1.0, clip_range_vf=None),
 }
