@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import tempfile
 import time
 import zipfile
@@ -30,7 +31,7 @@ from evonav.rl.ray_backend import LOST_ERRORS, ray_available
 from evonav.rl.train import TrainResult
 from evonav.rl.workers import TrainTask, run_trainings
 from tests.ray_driver import train_round
-from tests.rl_fakes import fake_env_factory
+from tests.ray_cluster import LoopbackCluster, alive
 
 pytestmark = [pytest.mark.ray,
               pytest.mark.skipif(not ray_available(), reason="needs the ray package "
@@ -59,8 +60,6 @@ def _ray_root() -> Path:
 
 @pytest.fixture
 def cluster():
-    from tests.ray_cluster import LoopbackCluster
-
     root = _ray_root()
     c = LoopbackCluster(root)
     try:
@@ -97,6 +96,7 @@ def assert_same_training(got: TrainResult, want: TrainResult) -> None:
     assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.timeout(900)  # node starts are retried on a loaded machine
 def test_two_node_cluster_survives_a_killed_node(cluster, tmp_path) -> None:
     t0 = time.monotonic()
     head = cluster.start_node("a")
@@ -141,44 +141,45 @@ def test_two_node_cluster_survives_a_killed_node(cluster, tmp_path) -> None:
         assert_same_training(ray[k], local[k])
 
 
-def test_own_instance_is_loopback_only_and_leaves_nothing(tmp_path) -> None:
-    """run_trainings(backend="ray") with no address starts its own instance bound to 127.0.0.1
-    and stops it after; a candidate's own failure comes back as such."""
+def test_own_instance_is_loopback_only_and_leaves_nothing(tmp_path, monkeypatch) -> None:
+    """run_trainings(backend="ray") with no address starts its own instance, bound to
+    127.0.0.1 only, and stops it after. (The trainings are not run: ``drive`` is replaced by
+    a look at the running instance; the cluster test above trains through the backend.)"""
     import ray
 
+    from evonav.rl import ray_backend
+    from evonav.rl.tasks import result_meta
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
     me = psutil.Process()
     before = {p.pid for p in me.children(recursive=True)}
     seen: dict[str, object] = {}
 
-    def on_result(task, res) -> None:  # runs while the instance is up
-        seen["nodes"] = {n["NodeManagerAddress"] for n in ray.nodes()}
-        listening = set()
-        for p in me.children(recursive=True):
+    def look(ray_mod, jobs, submit, finish, *, retries) -> None:
+        seen["nodes"] = {n["NodeManagerAddress"] for n in ray_mod.nodes()}
+        seen["listening"] = set()
+        for p in me.children(recursive=True):  # the instance's processes
             try:
-                listening |= {c.laddr.ip for c in p.net_connections("inet")
-                              if c.status == psutil.CONN_LISTEN}
+                seen["listening"] |= {c.laddr.ip for c in p.net_connections("inet")
+                                      if c.status == psutil.CONN_LISTEN}
             except psutil.Error:
                 continue
-        seen["listening"] = listening
+        for task, _ in jobs:
+            finish(task, TrainResult.failed("internal", "not trained", **result_meta(task)))
 
-    def task(tid: str, reward: str, steps: int) -> TrainTask:
-        return TrainTask(task_id=tid, reward=reward, algo={"preset": "a2c_proxy", "num_envs": 2},
-                         policy="proxy_a2c", sim=None, steps=steps, seed=0,
-                         outdir=str(tmp_path / tid), options={"log_formats": [], "save_model": True})
-
-    tasks = [task("r1", "crowdnav", 200), task("r2", "fail", 2000)]
-    out = run_trainings(tasks, backend="ray", checkpoint_dir=tmp_path / "ckpt",
-                        env_factory=fake_env_factory, ray_num_cpus=1, ray_num_gpus=0,
-                        on_result=on_result)
-    assert out["r1"].ok and out["r2"].failure["kind"] == "non_finite"
-    assert "ray_lost" not in out["r1"].extra and out["r1"].extra["ray_node_id"]
+    monkeypatch.setattr(ray_backend, "drive", look)
+    task = TrainTask(task_id="t", reward="crowdnav", algo="a2c_proxy", policy="proxy_a2c",
+                     sim=None, steps=10, seed=0, outdir=str(tmp_path / "t"))
+    out = run_trainings([task], backend="ray", ray_num_cpus=1, ray_num_gpus=0)
+    assert out["t"].failure["message"] == "not trained"
     assert seen["nodes"] == {"127.0.0.1"}
     assert seen["listening"] and seen["listening"] <= LOOPBACK, seen["listening"]
     assert not ray.is_initialized()
+    assert os.environ.get(ray_backend.SINGLE_MACHINE_ENV) is None
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        new = [p for p in me.children(recursive=True) if p.pid not in before]
-        if not new:
+    while True:
+        new = [p for p in me.children(recursive=True) if p.pid not in before and alive(p)]
+        if not new or time.monotonic() > deadline:
             break
         time.sleep(0.5)
-    assert not new, [(p.pid, p.cmdline()[:3]) for p in new]
+    assert not new, [(p.pid, p.name()) for p in new]

@@ -152,6 +152,7 @@ def test_real_training_and_evaluation(tmp_path):
 
 
 @pytest.mark.ray
+@pytest.mark.slow  # the default run trains a Stage III round on Ray in tests/test_ray_cluster.py
 def test_stage2_round_on_local_ray(tmp_path):
     """A small Stage II round whose trainings run as Ray tasks on a local instance."""
     pytest.importorskip("ray")

@@ -80,6 +80,7 @@ def test_bad_tasks_are_rejected(tmp_path) -> None:
 
 
 @pytest.mark.ray
+@pytest.mark.slow  # the default run covers the Ray backend in tests/test_ray_cluster.py
 @pytest.mark.skipif(not ray_available(), reason="needs the optional ray package")
 def test_ray_backend(tmp_path) -> None:
     tasks = [_task("r1", "crowdnav", tmp_path), _task("r2", "fail", tmp_path, steps=2000)]
