@@ -18,6 +18,7 @@ import json
 import math
 import os
 import tempfile
+import threading
 import time
 import zipfile
 from pathlib import Path
@@ -116,6 +117,19 @@ def test_two_node_cluster_survives_a_killed_node(cluster, tmp_path) -> None:
         time.sleep(0.2)
     cluster.kill(node_b)
     phases["node B killed"] = time.monotonic() - t0
+    # the same round on the local backend, beside the rest of the Ray round (saves its time)
+    local_params = deep_update(params, {"stage3": {"backend": "process", "ray_address": None}})
+    local: dict[str, object] = {}
+
+    def train_locally() -> None:
+        try:
+            local.update(train_round(local_params, _population(), tmp_path / "local",
+                                     tmp_path / "local-ckpt"))
+        except BaseException as e:  # noqa: BLE001 - reported by the test below
+            local["error"] = e
+
+    baseline = threading.Thread(target=train_locally)
+    baseline.start()
     assert driver.wait(400) == 0, log.read_text()[-3000:]
     phases["round trained"] = time.monotonic() - t0
     left = cluster.stop()
@@ -132,10 +146,10 @@ def test_two_node_cluster_survives_a_killed_node(cluster, tmp_path) -> None:
         assert node_b.node_id in attempts[0]["message"]
     assert {r.extra["ray_node_id"] for r in ray.values()} == {head.node_id}  # retried on the head
 
-    params["stage3"].update(backend="process", ray_address=None)
-    local = train_round(params, _population(), tmp_path / "local", tmp_path / "local-ckpt")
-    assert sorted(local) == sorted(ray)
+    baseline.join(600)
     phases["local backend"] = time.monotonic() - t0
+    assert "error" not in local, local.get("error")
+    assert sorted(local) == sorted(ray)
     print("two-node cluster test, s:", {k: round(v, 1) for k, v in phases.items()})
     for k in ray:
         assert_same_training(ray[k], local[k])
