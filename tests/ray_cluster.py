@@ -126,14 +126,16 @@ class LoopbackCluster:
         self.nodes: list[Node] = []
         self.tracker = Tracker()
         self.address = ""
+        self.metric_port = free_port()
 
     def env(self) -> dict[str, str]:
-        """The environment of the nodes and the driver: its own auth token, the single-machine
-        mode, and one bytecode cache for all of them (under the cluster's folder: a dozen fresh
-        Python processes import Ray and torch, compiled once instead of in each)."""
+        """The environment of the nodes and the driver: its own auth token and ports, the
+        single-machine mode, and one bytecode cache for all of them (under the cluster's
+        folder: a dozen fresh Python processes import Ray and torch, compiled once)."""
         env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         return {**env, "RAY_AUTH_TOKEN": self.token, SINGLE_MACHINE_ENV: "0",
-                "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPYCACHEPREFIX": str(self.root / "pyc")}
+                "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPYCACHEPREFIX": str(self.root / "pyc"),
+                "AUTOSCALER_METRIC_PORT": str(self.metric_port)}  # else a fixed port, 44217
 
     def start_node(self, name: str, *, num_cpus: int = 1, timeout_s: float = 240) -> Node:
         head = not self.nodes

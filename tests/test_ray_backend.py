@@ -67,11 +67,13 @@ def test_a_lost_node_is_retried_and_recorded(tmp_path) -> None:
 
 
 def test_lost_past_the_retries_is_a_typed_infrastructure_failure(tmp_path) -> None:
-    lost = [rx.NodeDiedError("node gone"), rx.OwnerDiedError("ff" * 28, "", ""), rx.NodeDiedError("again")]
+    lost = [rx.NodeDiedError("node gone"), rx.OwnerDiedError("ff" * 28, "", ""),
+            rx.NodeDiedError("again")]
     got, fake = _drive({"b": lost}, tmp_path, retries=2)
     f = got["b"].failure
     assert not got["b"].ok and f["kind"] == "crash" and f["kind"] in INFRA_KINDS
-    assert f["ray_error"] == "NodeDiedError" and f["attempts"] == 3 and "lost 3 times" in f["message"]
+    assert f["ray_error"] == "NodeDiedError" and f["attempts"] == 3
+    assert "lost 3 times" in f["message"]
     assert infrastructure_failure(f)  # a rerun of the stage trains it again
     assert len(got["b"].extra["ray_lost"]) == 3 and fake.submitted == ["b"] * 3
 

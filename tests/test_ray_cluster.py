@@ -113,7 +113,7 @@ def test_two_node_cluster_survives_a_killed_node(cluster, tmp_path) -> None:
                                  str(tmp_path / "spec.json")], log)
     while not cluster.training_on(node_b):  # node B's training is under way: kill the node
         assert driver.poll() is None, f"the driver ended first:\n{log.read_text()[-3000:]}"
-        assert time.monotonic() - t0 < 400, f"no training reached node B:\n{log.read_text()[-3000:]}"
+        assert time.monotonic() - t0 < 400, f"no training on node B:\n{log.read_text()[-3000:]}"
         time.sleep(0.2)
     cluster.kill(node_b)
     phases["node B killed"] = time.monotonic() - t0
@@ -137,11 +137,13 @@ def test_two_node_cluster_survives_a_killed_node(cluster, tmp_path) -> None:
     assert not left, ("still running after the head stopped:",
                       [(p.pid, cluster.tracker.what.get(p.pid)) for p in left])
 
-    ray = {k: TrainResult.from_dict(d) for k, d in json.loads(Path(spec["out"]).read_text()).items()}
+    got = json.loads(Path(spec["out"]).read_text())
+    ray = {k: TrainResult.from_dict(d) for k, d in got.items()}
     lost = {k: r.extra["ray_lost"] for k, r in ray.items() if r.extra.get("ray_lost")}
     assert len(lost) == 1, {k: (r.ok, r.failure, r.extra.get("ray_lost")) for k, r in ray.items()}
     (attempts,) = lost.values()
-    assert len(attempts) == 1 and attempts[0]["error"] in LOST_ERRORS + ("OwnerDiedError",), attempts
+    assert len(attempts) == 1, attempts
+    assert attempts[0]["error"] in LOST_ERRORS + ("OwnerDiedError",), attempts
     if attempts[0]["error"] == "NodeDiedError":
         assert node_b.node_id in attempts[0]["message"]
     assert {r.extra["ray_node_id"] for r in ray.values()} == {head.node_id}  # retried on the head
