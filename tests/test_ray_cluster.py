@@ -31,8 +31,8 @@ from evonav.rewards.builtin import SEED_REWARD_SOURCE
 from evonav.rl.ray_backend import LOST_ERRORS, ray_available
 from evonav.rl.train import TrainResult
 from evonav.rl.workers import TrainTask, run_trainings
-from tests.ray_driver import train_round
 from tests.ray_cluster import LoopbackCluster, alive
+from tests.ray_driver import train_round
 
 pytestmark = [pytest.mark.ray,
               pytest.mark.skipif(not ray_available(), reason="needs the ray package "
