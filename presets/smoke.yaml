@@ -58,7 +58,7 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   eval_episodes: 3        # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short
   workers: 2             # parallel trainings (process backend)
-  backend: process        # process | ray (pip install 'evonav[ray]')
+  backend: process        # process | ray (in the lock; cluster: ray_address, docs/ray.md)
   ray_address: null       # null = start a local Ray instance
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
@@ -78,7 +78,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   eval_episodes: 3        # E3 (stage3 seed manifest), full-length episodes
   human_nums: [5, 20]     # H evaluated # H; eval.human_num first drives refinement
   workers: 2             # parallel trainings (process backend)
-  backend: process        # process | ray (pip install 'evonav[ray]')
+  backend: process        # process | ray (in the lock; cluster: ray_address, docs/ray.md)
   ray_address: null       # null = start a local Ray instance
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
