@@ -275,22 +275,38 @@ def note(text: str) -> None:
         pass
 
 
+#: Largest SB3 ``progress.csv`` the progress line reads (a worker writes it; only its tail is read).
+SB3_PROGRESS_MAX_BYTES = 1 << 30
+
+
 def _sb3_timesteps(path: Path) -> int:
-    """Last ``time/total_timesteps`` in an SB3 ``progress.csv`` (0 when absent / unreadable)."""
+    """Last ``time/total_timesteps`` in an SB3 ``progress.csv`` (0 when absent / unreadable).
+
+    The file is written by a training worker, so it is read as untrusted data
+    (:mod:`evonav.untrusted`): no symlink followed (``sb3/`` or the file), a FIFO or device is
+    refused without blocking, at most the header line and the last 16 kB are read."""
+    from evonav.untrusted import open_under
+
     try:
-        with open(path, "rb") as f:
-            header = f.readline().decode().strip().split(",")
-            col = header.index("time/total_timesteps")
-            f.seek(0, os.SEEK_END)
-            size = f.tell()
-            f.seek(max(0, size - 16384))
-            lines = f.read().decode(errors="replace").strip().splitlines()
+        p = Path(path)
+        fd = open_under(p.parent.parent, Path(p.parent.name) / p.name, SB3_PROGRESS_MAX_BYTES)
+    except (OSError, ValueError):
+        return 0
+    try:
+        size = os.fstat(fd).st_size
+        header = os.pread(fd, 4096, 0).split(b"\n", 1)[0].decode(errors="replace").strip()
+        header_cells = header.split(",")
+        col = header_cells.index("time/total_timesteps")
+        tail = os.pread(fd, 16384, max(0, size - 16384))
+        lines = tail.decode(errors="replace").strip().splitlines()
         for ln in reversed(lines[1:] if size <= 16384 else lines):
             cells = ln.split(",")
-            if len(cells) == len(header) and cells[col]:
+            if len(cells) == len(header_cells) and cells[col]:
                 return int(float(cells[col]))
-    except (OSError, ValueError, IndexError):
+    except (OSError, ValueError, IndexError, OverflowError):
         pass
+    finally:
+        os.close(fd)
     return 0
 
 

@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "evonav"
 
 #: Utilities with no evonav dependency of their own: any layer may use them.
-UTILITIES = {"runrecord", "progress", "params", "papermill_engine"}
+UTILITIES = {"runrecord", "progress", "params", "papermill_engine", "untrusted"}
 
 #: Layer rank: a module may import its own package, a utility, or a lower rank.
 RANK = {"sim": 0, "rewards": 1, "data": 2, "rl": 2, "llm": 2, "search": 3, "report": 4,

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from evonav.rewards.errors import CandidateError
-from evonav.rewards.validate import SourceInfo, parse_source, validate_source
+from evonav.rewards.validate import SourceInfo, parse_source, parse_text, validate_source
 
 _FENCE = re.compile(r"^[ \t]*(`{3,}|~{3,})[ \t]*([\w+-]*)[^\n]*$", re.M)
 _CODE_START = re.compile(r"^(def |import |from |async def |class |@)", re.M)
@@ -65,9 +65,9 @@ def _fenced_blocks(text: str) -> list[str]:
 
 def _parses(code: str) -> bool:
     try:
-        ast.parse(code)
+        parse_text(code)
         return True
-    except (SyntaxError, ValueError, RecursionError, MemoryError):
+    except (SyntaxError, ValueError, RecursionError, MemoryError, SystemError):
         return False
 
 
@@ -131,8 +131,8 @@ def extract_code(text: str) -> str:
 def strip_main_guard(source: str) -> str:
     """Blank out top-level ``if __name__ == "__main__":`` blocks (line numbers are kept)."""
     try:
-        tree = ast.parse(source)
-    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        tree = parse_text(source)
+    except (SyntaxError, ValueError, RecursionError, MemoryError, SystemError):
         return source
     spans = []
     for stmt in tree.body:
@@ -224,7 +224,11 @@ def load_candidate(text_or_source: str, func_name: str | None = None) -> Candida
     Raises:
         CandidateError: ``no_function``, ``syntax``, ``import`` or ``forbidden``.
     """
-    code = strip_main_guard(extract_code(text_or_source))
-    parse_source(code)
-    info = validate_source(code)
+    try:
+        code = strip_main_guard(extract_code(text_or_source))
+        parse_source(code)
+        info = validate_source(code)
+    except (SystemError, RecursionError, MemoryError) as e:  # the checks' own limits
+        raise CandidateError("syntax", f"source cannot be checked: {type(e).__name__}: "
+                             f"{str(e)[:200]}") from None
     return Candidate(source=code, func_name=pick_function(info, func_name))

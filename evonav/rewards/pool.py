@@ -59,6 +59,18 @@ class EvalResult:
         }
 
 
+def _load(text: str) -> Candidate | CandidateError:
+    """:func:`load_candidate`, with anything the candidate's text makes the checks raise as a
+    typed failure (never an exception of the host)."""
+    try:
+        return load_candidate(text)
+    except CandidateError as e:
+        return e
+    except (SystemError, RecursionError, MemoryError, ValueError) as e:
+        return CandidateError("syntax", f"source cannot be checked: {type(e).__name__}: "
+                              f"{str(e)[:200]}")
+
+
 def _as_batch(episodes: "Sequence[EpisodeRecord] | EpisodeBatch | EpisodeRecord") -> EpisodeBatch:
     if isinstance(episodes, EpisodeBatch):
         return episodes
@@ -163,10 +175,10 @@ class SandboxPool:
         batch = _as_batch(episodes)
         lim = self.limits.for_eval(budget_s)
         if isinstance(cand, str):
-            try:
-                cand = load_candidate(cand)
-            except CandidateError as e:
-                return EvalResult(None, e, 0, 0.0)
+            loaded = _load(cand)
+            if isinstance(loaded, CandidateError):
+                return EvalResult(None, loaded, 0, 0.0)
+            cand = loaded
         if not isinstance(cand, Candidate):
             raise TypeError(f"cand must be a Candidate, got {type(cand).__name__}")
         msg = {"cmd": "eval", "key": batch.key, "source": cand.source,
@@ -190,10 +202,10 @@ class SandboxPool:
         from evonav.rewards.samples import sample_state_kwargs
 
         if isinstance(cand, str):
-            try:
-                cand = load_candidate(cand)
-            except CandidateError as e:
-                return e
+            loaded = _load(cand)
+            if isinstance(loaded, CandidateError):
+                return loaded
+            cand = loaded
         n = n or self.limits.smoke_states
         lim = self.limits.for_eval(None)
         states = sample_state_kwargs(n, seed)

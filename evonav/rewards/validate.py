@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import ast
 import string
+import threading
 from dataclasses import dataclass, field
 
 from evonav.rewards.errors import CandidateError
@@ -151,6 +152,25 @@ def _err(kind: str, node: ast.AST | None, text: str) -> CandidateError:
     return CandidateError(kind, prefix + text)
 
 
+#: One lock for every parse of candidate text in this process: CPython 3.11 keeps the AST
+#: constructor's recursion counter per interpreter, not per thread, so two threads parsing at
+#: once (``SandboxPool.evaluate_many``) can fail with ``SystemError: AST constructor recursion
+#: depth mismatch``.
+_PARSE_LOCK = threading.RLock()
+
+
+def parse_text(source: str, filename: str = "<candidate>") -> ast.Module:
+    """``ast.parse`` of untrusted text, the one place it is done: under :data:`_PARSE_LOCK`, and
+    a ``SystemError`` / ``RecursionError`` / ``MemoryError`` of the parser (deep nesting, a
+    huge text) becomes a ``SyntaxError``, so no candidate's text raises anything else."""
+    with _PARSE_LOCK:
+        try:
+            return ast.parse(source, filename=filename, mode="exec")
+        except (SystemError, RecursionError, MemoryError) as e:
+            raise SyntaxError(f"the parser gave up ({type(e).__name__}: {str(e)[:200]})"
+                              ) from None
+
+
 def parse_source(source: str) -> ast.Module:
     """Parse candidate source text.
 
@@ -165,7 +185,7 @@ def parse_source(source: str) -> ast.Module:
         raise CandidateError("forbidden", f"source is {len(source):,} characters; the limit is "
                                           f"{MAX_SOURCE_CHARS:,}")
     try:
-        return ast.parse(source, filename="<candidate>", mode="exec")
+        return parse_text(source)
     except SyntaxError as e:
         where = f"line {e.lineno}: " if e.lineno else ""
         raise CandidateError("syntax", f"{where}{type(e).__name__}: {e.msg}",

@@ -17,7 +17,9 @@ from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
 from typing import Any, Callable
 
-from evonav.rl.isolated import Running, child_main, collect_result, kill_process, start_process
+from evonav.rl.channel import FrameReader
+from evonav.rl.isolated import (RESULT_GRACE_S, Running, child_main, collect_result, kill_process,
+                                start_process, watch)
 from evonav.rl.tasks import TrainTask, result_meta
 from evonav.rl.train import EnvFactory, TrainResult
 
@@ -58,27 +60,38 @@ def run_local(todo: list[TrainTask], finish: Callable[[TrainTask, TrainResult], 
                     rf = rdir / "result.json"
                     slot = acquire_slot()
                     uid = slot_uid(slot, lim.uid_base) if os.geteuid() == 0 else None
+                    r_conn, w_conn = ctx.Pipe(duplex=False)
                     p = ctx.Process(target=child_main, name=f"evonav-train-{task.task_id}",
-                                    args=(task, str(rf), lim, torch_threads, env_factory, uid))
+                                    args=(task, str(rf), lim, torch_threads, env_factory, uid,
+                                          w_conn))
                     try:
                         start_process(p)
                     except Exception as e:  # noqa: BLE001 - e.g. BrokenPipeError: a dead forkserver
                         release_slot(slot)
+                        r_conn.close()
+                        w_conn.close()
                         finish(task, TrainResult.failed(
                             "crash", f"could not start the training worker: {type(e).__name__}: "
                             f"{e}", **result_meta(task)))
                         continue
-                    running.append(Running(task, p, rf, time.perf_counter(), slot))
+                    w_conn.close()  # the worker holds the only write end
+                    reader = FrameReader(os.dup(r_conn.fileno()))
+                    r_conn.close()
+                    running.append(Running(task, p, rf, time.perf_counter(), slot,
+                                           reader=reader, uid=uid))
                 if not running:
                     continue
-                wait_for = 1.0
+                now = time.perf_counter()
+                ends = [r.result_at + RESULT_GRACE_S for r in running if r.result_at is not None]
                 if timeout_s is not None:
-                    now = time.perf_counter()
-                    wait_for = max(0.01, min(wait_for, min(r.started + timeout_s - now
-                                                           for r in running)))
-                mp_wait([r.proc.sentinel for r in running], timeout=wait_for)
+                    ends += [r.started + timeout_s for r in running]
+                wait_for = max(0.01, min([1.0] + [e - now for e in ends]))
+                mp_wait([r.proc.sentinel for r in running]
+                        + [r.reader.fd for r in running if not (r.reader.eof or r.reader.error)],
+                        timeout=wait_for)
                 still: list[Running] = []
                 for r in running:
+                    watch(r, time.perf_counter())
                     timed_out = (timeout_s is not None and r.proc.is_alive()
                                  and time.perf_counter() - r.started > timeout_s)
                     if timed_out:
@@ -93,12 +106,14 @@ def run_local(todo: list[TrainTask], finish: Callable[[TrainTask, TrainResult], 
                     except Exception as e:  # noqa: BLE001 - whatever a worker left behind
                         res = TrainResult.failed("crash", f"unreadable worker result: {e}",
                                                  **result_meta(r.task))
+                    r.reader.close()
                     finish(r.task, res)
                 running = still
         except BaseException:
             for r in running:  # interrupted: stop our own workers, keep finished checkpoints
                 kill_process(r.proc)
                 release_slot(r.slot)
+                r.reader.close()
             raise
 
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -195,18 +194,35 @@ def run_protocol(cfg: ProtocolConfig, methods: Sequence[Method], settings: Seque
     return tidy
 
 
-#: Run files copied into the stage's output (the model too: a laptop model is ~100 kB).
+#: Run files copied into the stage's output (the model too: a laptop model is ~100 kB), with
+#: the largest size accepted for each (``train/`` is written by the training worker).
 PUBLISHED = ("train/train_result.json", "train/curve.csv", "train/model.zip", "eval/eval.json",
              "eval/episodes.csv")
+PUBLISH_MAX_BYTES = {"train/train_result.json": 16 << 20, "train/curve.csv": 64 << 20,
+                     "train/model.zip": 2 << 30, "eval/eval.json": 64 << 20,
+                     "eval/episodes.csv": 1 << 30}
 
 
 def _publish(run: Run, outdir: Path) -> Path:
+    """Copy the run's files into ``dst``. Files of ``train/`` come from the (untrusted) worker:
+    each is read through :func:`evonav.untrusted.copy_under` (no link followed, regular files
+    only, size-capped); one that is refused is left out and named in ``refused.txt``."""
+    from evonav.untrusted import copy_under
+
     dst = outdir / "runs" / run.method.key / run.setting / f"seed{run.seed}"
     dst.mkdir(parents=True, exist_ok=True)
+    refused = []
     for rel in PUBLISHED:
-        src = run.folder / rel
-        if src.is_file():
-            shutil.copy2(src, dst / Path(rel).name)
+        if not (run.folder / rel).exists() and not (run.folder / rel).is_symlink():
+            continue
+        try:
+            copy_under(run.folder, rel, dst / Path(rel).name, PUBLISH_MAX_BYTES[rel])
+        except OSError as e:
+            refused.append(f"{rel}: {e}")
+    if refused:
+        (dst / "refused.txt").write_text("\n".join(refused) + "\n")
+    elif (dst / "refused.txt").is_file():
+        (dst / "refused.txt").unlink()
     return dst
 
 

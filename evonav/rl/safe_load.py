@@ -71,9 +71,22 @@ class _Constant:
         return f"Constant({self.value})"
 
 
+#: Largest model file read at all (the training worker's file-size cap).
+MODEL_MAX_BYTES = 2 << 30
+
+
 def _read_archive(path: str | os.PathLike) -> dict[str, bytes]:
+    """The six files of the model zip. The file itself is read as untrusted data
+    (:mod:`evonav.untrusted`): a symlink (e.g. to another training's model or a root-only file),
+    a FIFO or a file over :data:`MODEL_MAX_BYTES` is refused, never followed or waited on."""
+    from evonav.untrusted import open_path
+
     try:
-        with zipfile.ZipFile(path) as zf:
+        fobj = os.fdopen(open_path(path, MODEL_MAX_BYTES), "rb")
+    except OSError as e:
+        raise UnsafeModelError(f"{path}: refused: {e}") from None
+    try:
+        with fobj, zipfile.ZipFile(fobj) as zf:
             infos = zf.infolist()
             names = [i.filename for i in infos]
             bad = sorted(set(names) - ALLOWED_FILES)

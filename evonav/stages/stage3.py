@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +47,29 @@ def untrained_summary(cfg: RefineConfig, folder: Path) -> dict[str, Any]:
     return summary.iloc[0].to_dict()
 
 
+#: Largest trained model copied into ``best/`` (the training worker's file-size cap).
+MODEL_MAX_BYTES = 2 << 30
+
+
+def _copy_model(train: dict[str, Any], out: Path) -> bool:
+    """Copy one training's ``model.zip`` into ``out``. The training worker wrote it, so it is
+    read as untrusted data (:func:`evonav.untrusted.copy_under`): only ``model.zip`` directly in
+    the training's own run folder (``outdir``, set by the host), a regular file, no link
+    followed; a ``model_path`` anywhere else is ignored."""
+    from evonav.untrusted import copy_under
+
+    outdir, mp = train.get("outdir"), train.get("model_path")
+    if not outdir or not mp or os.path.normpath(str(mp)) != os.path.join(
+            os.path.normpath(str(outdir)), "model.zip"):
+        return False
+    try:
+        copy_under(str(outdir), "model.zip", out / f"model_seed{int(train['seed'])}.zip",
+                   MODEL_MAX_BYTES)
+    except (OSError, KeyError, TypeError, ValueError):
+        return False
+    return True
+
+
 def _after(cfg: RefineConfig):
     def after(search: RefineSearch, final, ranking, run) -> dict[str, Any]:
         out = search.outdir / "best"
@@ -58,10 +80,8 @@ def _after(cfg: RefineConfig):
             "id": best.id, "digest": hashlib.sha256(best.source.encode()).hexdigest()[:16],
             "score": best.metrics, "score_kind": SELECTION_LABEL,
             "setting": (cfg.sim or {}).get("setting", "random")})
-        trains = best.extra.get("train", [])
-        for t in trains:
-            if t.get("model_path") and os.path.exists(t["model_path"]):
-                shutil.copy2(t["model_path"], out / f"model_seed{t['seed']}.zip")
+        for t in best.extra.get("train", []):
+            _copy_model(t, out)
         write_json(out / "evaluation.json", {"id": best.id, "kind": SELECTION_LABEL,
                                              "metrics": best.metrics,
                                              "per_h": best.extra.get("per_h")})
