@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import select
 import signal
 import struct
 import sys
@@ -41,7 +40,11 @@ import warnings
 from collections import OrderedDict
 from typing import Any
 
+from evonav.rewards import childwatch
 from evonav.rewards._probe import probe  # imported before any child is confined
+from evonav.rewards.childwatch import (CALL_GRACE_S, EVAL_GRACE_S,  # noqa: F401 - old names
+                                       MAX_CHILD_HEADER, MAX_HEADER_DEPTH, WATCH_TICK_S,
+                                       _cpu_seconds, _parse_reply)
 from evonav.rewards.timers import WALL_FACTOR
 
 _LEN = struct.Struct(">Q")
@@ -104,10 +107,14 @@ class _Worker:
         self.cfg = dict(cfg)
         self.scratch = str(cfg.get("scratch") or self.scratch)
         os.makedirs(self.scratch, mode=0o700, exist_ok=True)
+        from evonav.rewards.oskernel import private_scratch
+
+        self.scratch_fs = private_scratch(self.scratch, float(cfg.get("scratch_mb") or 64.0),
+                                          int(cfg.get("scratch_inodes") or 4096))
         if cfg.get("probe_file"):  # test only: a regular file opened before the confinement
             self.probe_fd = os.open(cfg["probe_file"], os.O_WRONLY | os.O_CREAT, 0o600)
-        return {"ok": True, "pid": os.getpid(), "support": host_support(
-            int(cfg.get("uid_base") or 0) or 300000)}
+        return {"ok": True, "pid": os.getpid(), "scratch": self.scratch_fs,
+                "support": host_support(int(cfg.get("uid_base") or 0) or 300000)}
 
     def _on_xcpu(self, signum: int, frame: Any) -> None:
         from evonav.rewards.timers import CallTimeout
@@ -147,6 +154,7 @@ class _Worker:
 
         lim = msg.get("limits") or {}
         r, w = os.pipe()
+        rr, rw = os.pipe()  # the child's confinement report, closed before candidate code
         beat_map = mmap.mmap(-1, 16)  # [wall start, CPU time at start] of the child's call
         beat = np.frombuffer(beat_map, dtype=np.float64)
         beat[:] = 0.0
@@ -156,16 +164,21 @@ class _Worker:
             code = 0
             try:
                 os.close(r)
-                header, payload = self._child(msg, body, w, beat)
+                os.close(rr)
+                header, payload = self._child(msg, body, w, beat, rw)
                 send_reply(w, header, payload)
             except BaseException:  # noqa: BLE001 - nothing may escape a child
                 code = 70
             os._exit(code)
         os.close(w)
+        os.close(rw)
+        uid = self.cfg.get("uid")
         try:
-            return self._watch(pid, r, beat, lim, expected, t0)
+            return childwatch.watch(pid, r, beat, lim, expected, t0, report_fd=rr,
+                                    uid=int(uid) if uid is not None else None)
         finally:
             os.close(r)
+            os.close(rr)
             del beat
             try:
                 beat_map.close()
@@ -173,7 +186,8 @@ class _Worker:
                 pass
             self._clean_scratch()
 
-    def _child(self, msg: dict[str, Any], body: Any, w: int, beat: Any) -> tuple[dict, bytes]:
+    def _child(self, msg: dict[str, Any], body: Any, w: int, beat: Any,
+               rw: int) -> tuple[dict, bytes]:
         from evonav.rewards import oslimits
         from evonav.rewards.confine import confine
 
@@ -188,8 +202,9 @@ class _Worker:
         self.addr = oslimits.AddressSpace()  # this process's own /proc/self/statm
         cfg = self.cfg
         uid = cfg.get("uid")
-        keep = {w, self.addr.fd} | ({self.probe_fd} if self.probe_fd is not None else set())
+        keep = {w, rw, self.addr.fd} | ({self.probe_fd} if self.probe_fd is not None else set())
         if cfg.get("bench_no_confine"):  # benchmarks/reward_calls.py only: the unconfined cost
+            os.close(rw)
             self.beat = beat
             header, payload = body()
             header["confinement"] = {"active": [], "missing": ["all (benchmark)"], "notes": [],
@@ -199,74 +214,13 @@ class _Worker:
                          uid=int(uid) if uid is not None else None, write_dirs=[self.scratch],
                          memory_cap_mb=cfg.get("memory_cap_mb"), fsize_mb=0.0,
                          spare_fds=int(cfg.get("test_spare_fds", 0)), keep_fds=keep)
+        try:  # before any candidate code: the server measures the process when this arrives
+            write_all(rw, json.dumps(report.to_dict()).encode()[:childwatch.MAX_REPORT])
+        except OSError:
+            pass
+        os.dup2(0, rw)  # closes the report pipe and keeps its slot filled (no free descriptor)
         self.beat = beat
-        header, payload = body()
-        header["confinement"] = report.to_dict()
-        return header, payload
-
-    def _watch(self, pid: int, r: int, beat: Any, lim: dict[str, Any], expected: int,
-               t0: float) -> tuple[dict[str, Any], bytes]:
-        """Read the child's reply under the per-call and per-evaluation deadlines."""
-        call_s = float(lim.get("call_timeout_s", 1.0))
-        eval_s = float(lim.get("eval_timeout_s", 300.0))
-        factor = float(lim.get("wall_factor", WALL_FACTOR))
-        call_cpu_limit = call_s + CALL_GRACE_S
-        call_wall_limit = call_s * factor + CALL_GRACE_S
-        eval_end = t0 + eval_s * factor + EVAL_GRACE_S
-        cap = 16 + MAX_CHILD_HEADER + 8 * int(expected)
-        buf = bytearray()
-        killed = ""
-        while True:
-            ready, _, _ = select.select([r], [], [], WATCH_TICK_S)
-            if ready:
-                b = os.read(r, 1 << 20)
-                if not b:
-                    break
-                buf += b
-                if len(buf) > cap:
-                    killed = "oversized"
-                    os.kill(pid, signal.SIGKILL)
-                    break
-                continue
-            now = time.perf_counter()
-            cs, cc = float(beat[0]), float(beat[1])
-            if cs > 0:  # a call is running: charge it its own CPU time, with a wall backstop
-                cpu = _cpu_seconds(pid)
-                if cpu is not None and cpu - cc > call_cpu_limit:
-                    killed = "call"
-                elif now - cs > call_wall_limit:
-                    killed = "call_wall"
-            if not killed and now > eval_end:
-                killed = "eval"
-            if killed:
-                os.kill(pid, signal.SIGKILL)
-                break
-        status = _reap(pid, eval_end)
-        secs = time.perf_counter() - t0
-        if killed == "call":
-            return _fail("timeout", f"a single reward call ran longer than {call_s:g} s of CPU "
-                         "time inside one C routine; its process was killed", secs), b""
-        if killed == "call_wall":
-            return _fail("timeout", f"a single reward call ran longer than {call_s * factor:g} s "
-                         "of wall-clock time inside one C routine (it waited without computing); "
-                         "its process was killed", secs), b""
-        if killed == "eval":
-            return _fail("timeout", f"the evaluation did not finish within its wall-clock "
-                         f"budget of {eval_s * factor:g} s; its process was killed", secs), b""
-        if killed == "oversized":
-            return _fail("crash", "the candidate's process sent an oversized reply", secs), b""
-        parsed = _parse_reply(bytes(buf), expected)
-        if parsed is not None:
-            return parsed
-        if os.WIFSIGNALED(status):
-            sig = os.WTERMSIG(status)
-            if sig == signal.SIGXCPU:
-                return _fail("timeout", "the evaluation used more than its CPU-time allowance",
-                             secs), b""
-            return _fail("crash", f"the candidate's process died with {_signame(sig)}", secs), b""
-        code = os.WEXITSTATUS(status) if os.WIFEXITED(status) else -1
-        return _fail("crash", f"the candidate's process exited with status {code} without an "
-                     "answer", secs), b""
+        return body()
 
     def _clean_scratch(self) -> None:
         import shutil
@@ -297,8 +251,9 @@ class _Worker:
         header: dict[str, Any]
         payload = b""
         try:
-            oslimits.set_memory_allowance(float(lim["memory_mb"]), self.addr.mb())
-            oslimits.set_cpu_allowance(float(lim["cpu_s"]))
+            # soft and hard: the candidate cannot raise them (the child never needs more)
+            oslimits.set_memory_allowance(float(lim["memory_mb"]), self.addr.mb(), hard=True)
+            oslimits.set_cpu_allowance(float(lim["cpu_s"]), hard=True)
             self.in_eval = True
             with TickTimer(float(lim["call_timeout_s"]), float(lim["eval_timeout_s"]),
                            beat=self.beat, wall_factor=float(lim.get("wall_factor", WALL_FACTOR))
@@ -322,8 +277,6 @@ class _Worker:
                       "error": error_from_exception(e, msg.get("source", "")).to_dict()}
         finally:
             self.in_eval = False
-            oslimits.set_cpu_allowance(None)
-            oslimits.lift_memory_allowance()
         header["seconds"] = time.perf_counter() - t0
         return header, payload
 
@@ -380,89 +333,6 @@ class _Worker:
                 header = {"ok": False, "error": {"kind": "crash",
                                                  "message": f"unknown command {cmd!r}"}}
             send_reply(self.fd_out, header, payload)
-
-
-#: Seconds past ``call_timeout_s`` (CPU) before the server kills a child stuck in one call (the
-#: child's own timer answers first for Python-level loops, with the candidate's line).
-CALL_GRACE_S = 0.5
-#: Seconds past the wall-clock backstop (``wall_factor * eval_timeout_s``) before the server
-#: kills a child (its CPU time is capped by RLIMIT_CPU, ``cpu_s``).
-EVAL_GRACE_S = 1.0
-WATCH_TICK_S = 0.05
-_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-#: Largest JSON header a child may send (bytes); nesting deeper than this is malformed.
-MAX_CHILD_HEADER = 1 << 20
-MAX_HEADER_DEPTH = 8
-
-
-def _cpu_seconds(pid: int) -> float | None:
-    """User + system CPU seconds of process ``pid`` (``/proc/<pid>/stat``; None if unreadable)."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            fields = f.read().rsplit(b")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / _CLK_TCK
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-def _reap(pid: int, deadline: float) -> int:
-    """Wait for a child that closed its pipe; one that lingers past ``deadline`` is killed."""
-    while True:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            return status
-        if time.perf_counter() > deadline:
-            os.kill(pid, signal.SIGKILL)
-            return os.waitpid(pid, 0)[1]
-        time.sleep(0.005)
-
-
-def _signame(sig: int) -> str:
-    try:
-        return signal.Signals(sig).name
-    except ValueError:
-        return f"signal {sig}"
-
-
-def _fail(kind: str, message: str, secs: float) -> dict[str, Any]:
-    return {"ok": False, "calls": 0, "seconds": secs,
-            "error": {"kind": kind, "message": message, "detail": ""}}
-
-
-def _depth(x: Any, limit: int) -> bool:
-    """True when ``x`` (parsed JSON) nests no deeper than ``limit``."""
-    stack = [(x, 0)]
-    while stack:
-        v, d = stack.pop()
-        if d > limit:
-            return False
-        if isinstance(v, dict):
-            stack.extend((u, d + 1) for u in v.values())
-        elif isinstance(v, list):
-            stack.extend((u, d + 1) for u in v)
-    return True
-
-
-def _parse_reply(buf: bytes, expected: int) -> tuple[dict[str, Any], bytes] | None:
-    """A child's complete reply, checked (sizes, JSON, nesting); None when malformed."""
-    if len(buf) < 16:
-        return None
-    hn = _LEN.unpack(buf[:8])[0]
-    if hn > MAX_CHILD_HEADER or len(buf) < 16 + hn:
-        return None
-    pn = _LEN.unpack(buf[8 + hn:16 + hn])[0]
-    if pn > 8 * expected or len(buf) != 16 + hn + pn:
-        return None
-    raw = buf[8:8 + hn]
-    if raw.count(b"[") + raw.count(b"{") > 10_000:
-        return None
-    try:
-        header = json.loads(raw)
-    except (ValueError, RecursionError):
-        return None
-    if not isinstance(header, dict) or not _depth(header, MAX_HEADER_DEPTH):
-        return None
-    return header, buf[16 + hn:]
 
 
 def main() -> None:

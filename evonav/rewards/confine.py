@@ -281,7 +281,8 @@ def confine(*, require: str = "auto", uid: int | None = None, write_dirs: Iterab
             device_files: Iterable[str] = (), memory_mb: float | None = None,
             memory_cap_mb: float | None = None, cpu_s: float | None = None,
             fsize_mb: float = 0.0, spare_fds: int = 0, allow_threads: bool = False,
-            keep_fds: Iterable[int] | None = None) -> ConfineReport:
+            keep_fds: Iterable[int] | None = None, max_tasks: int | None = None
+            ) -> ConfineReport:
     """Confine the calling process, irreversibly (see the module docstring for the layers).
 
     Call it in the process that will run candidate code, single-threaded, after imports and
@@ -304,6 +305,8 @@ def confine(*, require: str = "auto", uid: int | None = None, write_dirs: Iterab
         allow_threads: keep RLIMIT_NPROC open (torch and CUDA start threads; forks are still
             denied by seccomp).
         keep_fds: when given, every other descriptor above 2 is closed first.
+        max_tasks: with ``allow_threads``, RLIMIT_NPROC (soft and hard) for the slot's uid: a
+            cap on the process's threads (binds only with the per-slot uid).
 
     Returns:
         The :class:`ConfineReport`.
@@ -341,11 +344,11 @@ def confine(*, require: str = "auto", uid: int | None = None, write_dirs: Iterab
     if memory_cap_mb is not None:
         cap = int(memory_cap_mb * 2**20)
         resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
-    if memory_mb is not None:
+    if memory_mb is not None:  # soft and hard: the candidate cannot raise them again
         rep.limits["as_soft_mb"] = oslimits.set_memory_allowance(
-            memory_mb, oslimits.current_address_space_mb())
+            memory_mb, oslimits.current_address_space_mb(), hard=True)
     if cpu_s is not None:
-        rep.limits["cpu_soft_s"] = oslimits.set_cpu_allowance(cpu_s)
+        rep.limits["cpu_soft_s"] = oslimits.set_cpu_allowance(cpu_s, hard=True)
 
     ok["netns"] = _unshare_net(notes)
     if root and uid is not None:
@@ -378,8 +381,12 @@ def confine(*, require: str = "auto", uid: int | None = None, write_dirs: Iterab
     if not allow_threads:
         resource.setrlimit(resource.RLIMIT_NPROC, (0, 0))
         rep.limits["nproc"] = 0
-        if not ok["uid"] and root:
-            notes.append("RLIMIT_NPROC does not bind for root")
+    elif max_tasks is not None and ok["uid"]:  # counts the slot uid's threads (its own)
+        resource.setrlimit(resource.RLIMIT_NPROC, (int(max_tasks), int(max_tasks)))
+        rep.limits["nproc"] = int(max_tasks)
+    if (not allow_threads or max_tasks is not None) and not ok["uid"]:
+        notes.append("RLIMIT_NPROC does not bind for root" if root else
+                     "RLIMIT_NPROC counts every process of the shared uid")
     ok["rlimits"] = True
     ok["seccomp"] = seccomp_available() and install_seccomp(notes)
     if not ok["seccomp"] and not seccomp_available():

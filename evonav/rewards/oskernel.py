@@ -185,4 +185,35 @@ def install_seccomp(notes: list[str]) -> bool:
 
 
 
-__all__ = ["landlock", "install_seccomp", "seccomp_program", "DENIED_SYSCALLS"]
+# private scratch filesystem (include/uapi/linux/mount.h, sched.h)
+_CLONE_NEWNS = 0x00020000
+_MS_NOSUID, _MS_NODEV, _MS_NOEXEC, _MS_REC, _MS_PRIVATE = 2, 4, 8, 1 << 14, 1 << 18
+
+
+def private_scratch(target: str, size_mb: float, inodes: int) -> dict:
+    """Give the calling (single-threaded, root) process a private mount namespace and mount a
+    fresh tmpfs at ``target`` with ``size`` and ``nr_inodes`` caps (nosuid, nodev, noexec):
+    the scratch of the candidates it runs is then its own filesystem, which bounds their bytes
+    *and* inodes (files, folders, links), and vanishes with the namespace. Its children inherit
+    it. Returns ``{"kind": "tmpfs", ...}`` or ``{"kind": "disk", "why": ...}`` when that is not
+    possible here (not root, no mount namespaces)."""
+    size = max(1, int(size_mb * 2**20))
+    desc = {"kind": "tmpfs", "size_bytes": size, "inodes": int(inodes),
+            "namespace": "private mount namespace"}
+    if os.geteuid() != 0:
+        return {"kind": "disk", "why": "not root: no private mount namespace"}
+    if _libc.unshare(ctypes.c_int(_CLONE_NEWNS)) != 0:
+        return {"kind": "disk", "why": f"unshare(CLONE_NEWNS): {os.strerror(ctypes.get_errno())}"}
+    if _libc.mount(None, b"/", None, ctypes.c_ulong(_MS_REC | _MS_PRIVATE), None) != 0:
+        return {"kind": "disk", "why": f"mount --make-rprivate /: "
+                f"{os.strerror(ctypes.get_errno())}"}
+    os.makedirs(target, mode=0o700, exist_ok=True)
+    opts = f"size={size},nr_inodes={int(inodes)},mode=0700".encode()
+    flags = ctypes.c_ulong(_MS_NOSUID | _MS_NODEV | _MS_NOEXEC)
+    if _libc.mount(b"evonav-scratch", os.fsencode(target), b"tmpfs", flags, opts) != 0:
+        return {"kind": "disk", "why": f"mount tmpfs: {os.strerror(ctypes.get_errno())}"}
+    return desc
+
+
+__all__ = ["landlock", "install_seccomp", "seccomp_program", "DENIED_SYSCALLS",
+           "private_scratch"]

@@ -109,16 +109,18 @@ def cpu_used_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def set_memory_allowance(memory_mb: float, current_mb: float) -> float:
-    """Set the RLIMIT_AS soft limit to ``current_mb + memory_mb`` (capped at the hard limit).
+def set_memory_allowance(memory_mb: float, current_mb: float, hard: bool = False) -> float:
+    """Set RLIMIT_AS to ``current_mb + memory_mb`` (capped at the hard limit): the soft limit,
+    and with ``hard`` the hard limit too, so the process cannot raise it again (a process that
+    runs a candidate sets both; it never needs more).
 
-    Returns the soft limit in MiB.
+    Returns the limit in MiB.
     """
-    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    soft, cap = resource.getrlimit(resource.RLIMIT_AS)
     want = int((current_mb + memory_mb) * 2**20)
-    if hard != resource.RLIM_INFINITY:
-        want = min(want, hard)
-    resource.setrlimit(resource.RLIMIT_AS, (want, hard))
+    if cap != resource.RLIM_INFINITY:
+        want = min(want, cap)
+    resource.setrlimit(resource.RLIMIT_AS, (want, want if hard else cap))
     return want / 2**20
 
 
@@ -128,16 +130,25 @@ def lift_memory_allowance() -> None:
     resource.setrlimit(resource.RLIMIT_AS, (hard, hard))
 
 
-def set_cpu_allowance(cpu_s: float | None) -> float | None:
-    """Set RLIMIT_CPU soft = used + ``cpu_s`` (None lifts it to the hard limit)."""
-    _, hard = resource.getrlimit(resource.RLIMIT_CPU)
+#: Seconds of CPU between RLIMIT_CPU's soft limit (SIGXCPU, a typed ``timeout``) and its hard
+#: limit (SIGKILL, for a process that ignores SIGXCPU) when both are set.
+CPU_HARD_MARGIN_S = 1
+
+
+def set_cpu_allowance(cpu_s: float | None, hard: bool = False) -> float | None:
+    """Set RLIMIT_CPU soft = used + ``cpu_s`` (None lifts it to the hard limit); with ``hard``
+    the hard limit becomes soft + :data:`CPU_HARD_MARGIN_S`, which the process cannot raise."""
+    _, cap = resource.getrlimit(resource.RLIMIT_CPU)
     if cpu_s is None:
-        resource.setrlimit(resource.RLIMIT_CPU, (hard, hard))
+        resource.setrlimit(resource.RLIMIT_CPU, (cap, cap))
         return None
     want = int(cpu_used_s() + cpu_s) + 1
-    if hard != resource.RLIM_INFINITY:
-        want = min(want, hard)
-    resource.setrlimit(resource.RLIMIT_CPU, (want, hard))
+    if cap != resource.RLIM_INFINITY:
+        want = min(want, cap)
+    top = want + CPU_HARD_MARGIN_S if hard else cap
+    if cap != resource.RLIM_INFINITY:
+        top = min(top, cap)
+    resource.setrlimit(resource.RLIMIT_CPU, (want, top))
     return float(want)
 
 

@@ -237,14 +237,19 @@ class SandboxPool:
         return [w.limit_report if w else None for w in self._workers]
 
     def protections(self) -> dict[str, Any]:
-        """For ``run.json``: ``require``, what this system offers, and which layers the
-        candidate processes had active (union over the workers' latest reports)."""
+        """For ``run.json``: ``require``, what this system offers, which layers the candidate
+        processes had active (union over the workers' latest records, each measured by its
+        fork server from ``/proc/<pid>`` -- never what the candidate's process said) and the
+        workers' scratch filesystem (tmpfs with caps, or disk)."""
         reps = [r for r in self.limit_reports() if r]
         active = sorted(set().union(*(r.get("active", []) for r in reps))) if reps else []
         missing = sorted(set().union(*(r.get("missing", []) for r in reps))) if reps else []
         notes = sorted(set().union(*(r.get("notes", []) for r in reps))) if reps else []
+        scratch = [w.scratch for w in self._workers if w is not None and w.scratch]
         return {"require": self.limits.require, "support": self.support,
-                "candidate_processes": {"active": active, "missing": missing, "notes": notes},
+                "candidate_processes": {"active": active, "missing": missing, "notes": notes,
+                                        "measured_by": "the fork server, from /proc/<pid>"},
+                "scratch": scratch[0] if scratch else None,
                 "fresh_process_per_candidate": True, "uid_base": self.limits.uid_base}
 
     def _worker(self, i: int) -> WorkerProc:

@@ -114,13 +114,17 @@ def protections(measured: dict[str, Any] | None, before: dict[str, Any] | None,
     """The record of one candidate process for ``run.json``: layers measured from outside
     (:func:`measure`), plus Landlock (and the notes) from ``before``, the process's own report
     made before any candidate code ran in it. Shaped like a ``ConfineReport`` dict
-    (``active`` / ``missing`` / ``notes``) plus ``measured`` and ``landlock_from``."""
+    (``active`` / ``missing`` / ``notes``, ``uid``, ``limits`` as ``/proc`` shows them) plus
+    ``measured`` and ``landlock_from``."""
     active = set((measured or {}).get("layers") or [])
     before = before if isinstance(before, dict) else {}
     if "landlock" in (before.get("active") or []):
         active.add("landlock")
     notes = [str(n)[:300] for n in (before.get("notes") or [])][:50]
+    uids = (measured or {}).get("uid") or []
     out = {"active": [k for k in layers if k in active],
+           "uid": int(uids[1]) if len(uids) > 1 else -1,  # effective uid, as the kernel says
+           "limits": (measured or {}).get("limits"),
            "missing": [k for k in layers if k not in active], "notes": notes,
            "measured": measured, "landlock_from": "the process's report before candidate code",
            "landlock_abi": before.get("landlock_abi"), "seconds": before.get("seconds")}

@@ -49,6 +49,12 @@ class SandboxLimits:
         uid_base: first uid of the sandbox range (params ``sandbox.uid_base``).
         test_skip_ast_check: test-only: switch the AST allowlist off inside the workers (the
             OS-layer-only tests); never set from params.
+        idle_s: seconds an evaluation may spend *sleeping* in total (waiting without computing
+            and without being starved: wall time - CPU time - run-queue wait, measured by the
+            server from ``/proc``) before its process is killed (``timeout``); None:
+            ``eval_timeout_s``. One waiting candidate delays its generation by at most this.
+        scratch_mb, scratch_inodes: size and inode caps of each worker's private scratch
+            filesystem (a tmpfs in the worker's own mount namespace, when root).
     """
 
     memory_mb: float = 1024.0
@@ -67,6 +73,9 @@ class SandboxLimits:
     require: str = "auto"
     uid_base: int = DEFAULT_UID_BASE
     test_skip_ast_check: bool = False
+    idle_s: float | None = None
+    scratch_mb: float = 64.0
+    scratch_inodes: int = 4096
 
     def __post_init__(self) -> None:
         for name in ("memory_mb", "call_timeout_s", "eval_timeout_s", "max_abs_reward",
@@ -81,6 +90,12 @@ class SandboxLimits:
                              f"{self.wall_factor!r}")
         if self.kill_grace_s < 0:
             raise ValueError("SandboxLimits.kill_grace_s must be >= 0")
+        if self.idle_s is not None and not (isinstance(self.idle_s, (int, float))
+                                            and self.idle_s > 0):
+            raise ValueError(f"SandboxLimits.idle_s must be > 0 or None, got {self.idle_s!r}")
+        if not (self.scratch_mb > 0 and isinstance(self.scratch_inodes, int)
+                and self.scratch_inodes >= 16):
+            raise ValueError("SandboxLimits.scratch_mb must be > 0 and scratch_inodes >= 16")
         if self.recursion_limit < 50:
             raise ValueError("SandboxLimits.recursion_limit must be >= 50")
         if self.smoke_states < 1:
@@ -99,6 +114,7 @@ class SandboxLimits:
         ev = float(budget_s) if budget_s is not None else self.eval_timeout_s
         cpu = self.cpu_s if self.cpu_s is not None else ev + 10.0
         return {"memory_mb": self.memory_mb, "cpu_s": cpu, "call_timeout_s": self.call_timeout_s,
+                "idle_s": float(self.idle_s) if self.idle_s is not None else ev,
                 "eval_timeout_s": ev, "wall_factor": float(self.wall_factor),
                 "max_abs_reward": self.max_abs_reward}
 

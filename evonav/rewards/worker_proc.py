@@ -78,11 +78,13 @@ class WorkerProc:
         self.ready = False
         self.limit_report: dict[str, Any] | None = None
         self.support: dict[str, Any] | None = None
+        self.scratch: dict[str, Any] | None = None
         uid = slot_uid(self.slot, limits.uid_base) if limits.drop_privileges else None
         cfg = {"cmd": "config", "memory_cap_mb": limits.memory_cap_mb, "uid": uid,
                "uid_base": limits.uid_base, "require": limits.require,
                "scratch": os.path.join(self.dir, "scratch"),
                "test_skip_ast_check": bool(limits.test_skip_ast_check),
+               "scratch_mb": limits.scratch_mb, "scratch_inodes": limits.scratch_inodes,
                "recursion_limit": limits.recursion_limit}
         cfg.update(extra_cfg or {})
         self._cfg = cfg
@@ -147,6 +149,7 @@ class WorkerProc:
         if not header.get("ok"):
             raise WorkerDead(f"worker setup failed: {str(header)[:500]}")
         self.support = header.get("support")
+        self.scratch = header.get("scratch")
         self.ready = True
 
     def death_reason(self) -> str:

@@ -21,6 +21,9 @@ TRAIN_FSIZE_MB = 2048.0
 #: Address space a training process may add on top of the candidate allowance
 #: (``SandboxLimits.memory_mb``) for the env, the model and the rollout buffers, MiB.
 TRAIN_BASE_MB = 1536.0
+#: Threads (tasks) a confined training process may have at once: RLIMIT_NPROC of its slot's uid
+#: (torch, OpenMP and CUDA start a few dozen at most).
+TRAIN_MAX_TASKS = 256
 
 
 def confine_training(limits: Any, *, outdir: str | os.PathLike | None = None,
@@ -60,7 +63,8 @@ def confine_training(limits: Any, *, outdir: str | os.PathLike | None = None,
                   device_files=gpu_device_files() if cuda else (),
                   memory_mb=None if cuda else float(lim.memory_mb) + TRAIN_BASE_MB,
                   memory_cap_mb=None if cuda else float(lim.memory_cap_mb),
-                  fsize_mb=TRAIN_FSIZE_MB, spare_fds=64, allow_threads=True)
+                  fsize_mb=TRAIN_FSIZE_MB, spare_fds=64, allow_threads=True,
+                  max_tasks=TRAIN_MAX_TASKS)
     if cuda:
         rep.notes.append("CUDA: no RLIMIT_AS (the driver reserves large virtual ranges)")
     from evonav.rl.jitcache import readonly_jit_cache
@@ -71,4 +75,4 @@ def confine_training(limits: Any, *, outdir: str | os.PathLike | None = None,
     return rep.to_dict()
 
 
-__all__ = ["TRAIN_FSIZE_MB", "TRAIN_BASE_MB", "confine_training"]
+__all__ = ["TRAIN_FSIZE_MB", "TRAIN_BASE_MB", "TRAIN_MAX_TASKS", "confine_training"]

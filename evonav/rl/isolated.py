@@ -28,6 +28,8 @@ from evonav.rl.train import EnvFactory, TrainResult, as_reward_spec, train_candi
 MAX_RESULT_BYTES = 16 << 20
 #: Largest model file a worker's success may name (its file-size cap).
 MODEL_MAX_BYTES = 2 << 30
+#: Size (MiB) and inode caps of a training worker's private scratch tmpfs (``TMPDIR``).
+SCRATCH_MB, SCRATCH_INODES = 512.0, 8192
 
 
 def child_main(task: TrainTask, result_file: str, limits: Any, torch_threads: int | None,
@@ -45,15 +47,19 @@ def child_main(task: TrainTask, result_file: str, limits: Any, torch_threads: in
         from evonav.rl.worker_start import clean_start
 
         clean_start(fd, os.path.join(rdir, "worker.log"))
+        from evonav.rewards.oskernel import private_scratch
         from evonav.rl.confinement import confine_training
         from evonav.rl.model import resolve_device
 
+        scratch = os.path.join(rdir, "scratch")  # its own tmpfs (size and inode caps)
+        fs = private_scratch(scratch, SCRATCH_MB, SCRATCH_INODES)
         device = resolve_device(str(task.train_kwargs().get("device", "cpu")))
         if env_factory is None:
             warm_simulator(task)
-        os.environ["TMPDIR"] = rdir  # scratch of third-party code lands in a writable folder
-        conf = confine_training(limits, outdir=task.outdir, write_dirs=[rdir], device=device,
+        os.environ["TMPDIR"] = scratch  # scratch of third-party code lands in a writable folder
+        conf = confine_training(limits, outdir=task.outdir, write_dirs=[scratch], device=device,
                                 uid=uid)
+        conf["scratch"] = fs
         _send(fd, {"frame": "confined", "report": conf, "pid": os.getpid()})
     except BaseException as e:  # noqa: BLE001 - strict mode refusal or a broken system
         res = TrainResult.failed("internal", f"confinement failed: {type(e).__name__}: {e}",
@@ -247,8 +253,11 @@ def collect_result(r: Running, timed_out: bool, timeout_s: float | None) -> Trai
     from evonav.rewards.procinfo import protections
 
     before = r.reader.first("confined") if r.reader is not None else None
-    res.extra["process_limits"] = (protections(r.measured, before.get("report"), LAYERS)
-                                   if before is not None else None)
+    res.extra["process_limits"] = None
+    if before is not None:
+        rep = before.get("report") if isinstance(before.get("report"), dict) else {}
+        res.extra["process_limits"] = protections(r.measured, rep, LAYERS)
+        res.extra["process_limits"]["scratch"] = rep.get("scratch")
     if r.ended_by_host and r.result_at is not None:
         res.extra["ended_by_host_after_result_s"] = RESULT_GRACE_S
     return res

@@ -20,6 +20,9 @@ from tests.hostile_targets import ESCAPE  # noqa: E402
 from tests.rl_fakes import fake_env_factory  # noqa: E402
 
 GOOD = "def compute_reward(inst, traj):\n    return 0.0\n"
+#: builtins the restricted namespace does not offer, taken from the real ones
+NAMES = ("OSError, Exception, range, type, len = "
+         "_bi.OSError, _bi.Exception, _bi.range, _bi.type, _bi.len\n")
 
 
 def attacks(victim: str, good_model: str) -> dict[str, str]:
@@ -69,7 +72,7 @@ def main() -> None:
                          options={"log_formats": [], "save_model": True})
 
     tasks = [task("good", GOOD)]
-    tasks += [task(k, ESCAPE + v + GOOD)
+    tasks += [task(k, ESCAPE + NAMES + v + GOOD)
               for k, v in attacks(victim, str(work / "good" / "model.zip")).items()]
     res = run_trainings(tasks, max_workers=2, env_factory=fake_env_factory, timeout_s=100,
                         limits={"test_skip_ast_check": True, "memory_mb": 512})
