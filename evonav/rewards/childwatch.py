@@ -184,6 +184,7 @@ def watch(pid: int, r: int, beat: Any, lim: dict[str, Any], expected: int, t0: f
         os.set_blocking(report_fd, False)
     buf = bytearray()
     killed = ""
+    last_cpu = 0.0
     while True:
         fds = [r] + ([rep.fd] if rep.fd is not None else [])
         ready, _, _ = select.select(fds, [], [], WATCH_TICK_S)
@@ -201,8 +202,9 @@ def watch(pid: int, r: int, beat: Any, lim: dict[str, Any], expected: int, t0: f
             continue
         now = time.perf_counter()
         cs, cc = float(beat[0]), float(beat[1])
+        cpu = _cpu_seconds(pid)
+        last_cpu = cpu if cpu is not None else last_cpu
         if cs > 0:  # a call is running: charge it its own CPU time, with a wall backstop
-            cpu = _cpu_seconds(pid)
             if cpu is not None and cpu - cc > call_cpu_limit:
                 killed = "call"
             elif now - cs > call_wall_limit:
@@ -216,6 +218,8 @@ def watch(pid: int, r: int, beat: Any, lim: dict[str, Any], expected: int, t0: f
             os.kill(pid, signal.SIGKILL)
             break
     rep.pump()
+    if not killed and last_cpu >= float(lim.get("cpu_s") or float("inf")) - 2 * WATCH_TICK_S:
+        killed = "cpu"  # at its RLIMIT_CPU: the kernel's SIGXCPU / SIGKILL, not a crash
     header, payload = _verdict(killed, pid, buf, expected, eval_end, t0, call_s, eval_s, factor,
                                idle_s)
     conf = rep.record()
@@ -244,6 +248,9 @@ def _verdict(killed: str, pid: int, buf: bytearray, expected: int, eval_end: flo
     if killed == "eval":
         return _fail("timeout", f"the evaluation did not finish within its wall-clock "
                      f"budget of {eval_s * factor:g} s; its process was killed", secs), b""
+    if killed == "cpu" and _parse_reply(bytes(buf), expected) is None:
+        return _fail("timeout", "the evaluation used more than its CPU-time allowance (the "
+                     "kernel's hard limit ended it)", secs), b""
     if killed == "oversized":
         return _fail("crash", "the candidate's process sent an oversized reply", secs), b""
     parsed = _parse_reply(bytes(buf), expected)
