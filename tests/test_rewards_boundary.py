@@ -141,3 +141,29 @@ def test_a_sleeping_candidate_delays_a_generation_by_at_most_idle_s(pool, batch,
     assert out[0].error.kind == "timeout" and "without computing" in out[0].error.message
     assert gen_s < 2 * honest_s + 1.0 + 2.0, (gen_s, honest_s)
     _seed_ok(pool, batch, ref)
+
+
+@pytest.mark.skipif(not IS_ROOT, reason="RLIMIT_NPROC binds only for the per-slot uid")
+def test_training_profile_caps_threads(tmp_path):
+    """Finding 7: a confined training process (threads allowed) cannot start more than its
+    task cap (RLIMIT_NPROC of its slot's uid, soft and hard)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import threading, time, resource\n"
+        "from evonav.rewards.confine import confine\n"
+        f"confine(uid=300990, write_dirs=[{str(tmp_path)!r}], allow_threads=True, max_tasks=8,"
+        " spare_fds=8)\n"
+        "try:\n    resource.setrlimit(resource.RLIMIT_NPROC, (10**6, 10**6))\n"
+        "except (OSError, ValueError):\n    pass\n"
+        "n = 0\nev = threading.Event()\n"
+        "try:\n"
+        "    for _ in range(64):\n"
+        "        threading.Thread(target=ev.wait, daemon=True).start(); n += 1\n"
+        "except RuntimeError:\n    pass\n"
+        "ev.set()\nprint(n)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, cwd=str(os.path.dirname(os.path.dirname(__file__))))
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert 0 < int(out.stdout.split()[-1]) < 8, out.stdout

@@ -188,13 +188,15 @@ def read_roots() -> list[str]:
 
 def sandbox_record(limits: Any = None) -> dict[str, Any]:
     """For ``run.json`` of a stage whose trainings run candidates: ``require``, what this
-    system offers (strict mode raises here, before any training); each training's own
-    :class:`ConfineReport` is in its result (``extra["process_limits"]``)."""
+    system offers (strict mode raises here, before any training); each training's record,
+    measured by the host from ``/proc/<pid>`` (:mod:`evonav.rewards.procinfo`), is in its
+    result (``extra["process_limits"]``)."""
     lim = dict(limits or {}) if not hasattr(limits, "require") else {
         "require": limits.require, "uid_base": limits.uid_base}
     sup = check_requirement(str(lim.get("require", "auto")),
                             int(lim.get("uid_base", DEFAULT_UID_BASE)))
-    sup["per_training_report"] = "extra.process_limits of each training result"
+    sup["per_training_report"] = ("extra.process_limits of each training result (measured by "
+                                  "the host from /proc)")
     return sup
 
 
