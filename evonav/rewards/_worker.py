@@ -6,12 +6,16 @@ no-new-privs, Landlock, seccomp) **before** the candidate's source is executed, 
 candidate, answers and exits. No process ever runs two candidates, and whatever a candidate does
 to its process (monkey-patching, memory writes, a segfault) dies with it.
 
-The server itself never executes candidate code. It watches each child: a call that stays inside
-one C routine past the per-call limit (no Python-level timer can interrupt it; the child's own
-CPU time, read from ``/proc``, with a wall-clock backstop of ``wall_factor`` times the limit) or
-an evaluation past its wall-clock backstop is SIGKILLed and reported as ``timeout``; a child
-that dies is a ``crash`` naming the signal. It reads at most a bounded reply from the child and
-checks it before relaying.
+The server itself never executes candidate code. It watches each child
+(:mod:`evonav.rewards.childwatch`): a call that stays inside one C routine past the per-call
+limit (no Python-level timer can interrupt it; the child's own CPU time, read from ``/proc``,
+with a wall-clock backstop of ``wall_factor`` times the limit), an evaluation that sleeps past
+``idle_s`` or runs past its wall-clock backstop is SIGKILLed and reported as ``timeout``; a
+child that dies is a ``crash`` naming the signal. It reads at most a bounded reply from the
+child and checks it before relaying, and replaces the reply's ``confinement`` by its own
+measurement of the child from ``/proc``. As root, the server runs in a mount namespace of its
+own with a capped tmpfs as the candidates' scratch
+(:func:`~evonav.rewards.oskernel.private_scratch`).
 
 Protocol (fd 0 in, a private dup of fd 1 out; fd 1 itself is pointed at stderr so nothing else
 can write into the channel):

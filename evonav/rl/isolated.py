@@ -1,14 +1,17 @@
 """The isolated training worker of :mod:`evonav.rl.workers`: the body of the fresh process one
 training runs in, and the parent's handling of that process.
 
-:func:`child_main` runs in the worker: it warms the simulator (:func:`warm_simulator`, numba
-kernels compiled or loaded before confinement), confines the process
-(:func:`evonav.rl.confinement.confine_training`), trains, and writes the
-:class:`~evonav.rl.train.TrainResult` as JSON into its result file. It never raises. In the
-parent, :func:`start_process` / :func:`kill_process` start and stop it, and
-:func:`collect_result` turns what it left (a result file, or only an exit code) into a result:
-a failure of kind ``"timeout"`` (wall clock), ``"crash"`` (died, or an oversized or unreadable
-result file) or a typed reward-call timeout (SIGVTALRM).
+:func:`child_main` runs in the worker: a clean start (:mod:`evonav.rl.worker_start`: new
+session, stdio to a log, inherited descriptors closed), its own scratch tmpfs, the simulator
+warmed (:func:`warm_simulator`, numba kernels compiled or loaded before confinement), the
+confinement (:func:`evonav.rl.confinement.confine_training`), then the ``confined`` frame, the
+training and the ``result`` frame on the host's channel (:mod:`evonav.rl.channel`). It never
+raises. In the parent, :func:`start_process` / :func:`kill_process` start and stop it,
+:func:`watch` reads its channel, measures it from outside once it is confined and ends it
+:data:`RESULT_GRACE_S` after its result, and :func:`collect_result` turns what it sent (or only
+an exit code) into a result with the host's fields re-derived (:func:`rederive`): a failure of
+kind ``"timeout"`` (wall clock), ``"crash"`` (died without a result) or a typed reward-call
+timeout (SIGVTALRM). No file the worker could write is read as its result.
 """
 
 from __future__ import annotations
@@ -237,7 +240,10 @@ def collect_result(r: Running, timed_out: bool, timeout_s: float | None) -> Trai
                                  **result_meta(r.task))
         res.failure["limit"] = WALL_CLOCK_LIMIT
     elif r.reader is not None and (r.reader.error or frame is not None):
-        res = TrainResult.failed("crash", f"unreadable worker result: "
+        # after the confined frame, candidate code may have garbled the channel: its failure
+        ran = (r.reader.first("confined") is not None
+               and as_reward_spec(r.task.reward).kind == "candidate")
+        res = TrainResult.failed("exception" if ran else "crash", f"unreadable worker result: "
                                  f"{r.reader.error or 'not a result'}", **result_meta(r.task))
     elif r.proc.exitcode == -signal.SIGVTALRM:
         res = TrainResult.failed("timeout", "a single reward call ran past its limit inside one C "
