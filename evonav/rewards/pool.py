@@ -59,6 +59,18 @@ class EvalResult:
         }
 
 
+def _load(text: str) -> Candidate | CandidateError:
+    """:func:`load_candidate`, with anything the candidate's text makes the checks raise as a
+    typed failure (never an exception of the host)."""
+    try:
+        return load_candidate(text)
+    except CandidateError as e:
+        return e
+    except (SystemError, RecursionError, MemoryError, ValueError) as e:
+        return CandidateError("syntax", f"source cannot be checked: {type(e).__name__}: "
+                              f"{str(e)[:200]}")
+
+
 def _as_batch(episodes: "Sequence[EpisodeRecord] | EpisodeBatch | EpisodeRecord") -> EpisodeBatch:
     if isinstance(episodes, EpisodeBatch):
         return episodes
@@ -163,10 +175,10 @@ class SandboxPool:
         batch = _as_batch(episodes)
         lim = self.limits.for_eval(budget_s)
         if isinstance(cand, str):
-            try:
-                cand = load_candidate(cand)
-            except CandidateError as e:
-                return EvalResult(None, e, 0, 0.0)
+            loaded = _load(cand)
+            if isinstance(loaded, CandidateError):
+                return EvalResult(None, loaded, 0, 0.0)
+            cand = loaded
         if not isinstance(cand, Candidate):
             raise TypeError(f"cand must be a Candidate, got {type(cand).__name__}")
         msg = {"cmd": "eval", "key": batch.key, "source": cand.source,
@@ -190,10 +202,10 @@ class SandboxPool:
         from evonav.rewards.samples import sample_state_kwargs
 
         if isinstance(cand, str):
-            try:
-                cand = load_candidate(cand)
-            except CandidateError as e:
-                return e
+            loaded = _load(cand)
+            if isinstance(loaded, CandidateError):
+                return loaded
+            cand = loaded
         n = n or self.limits.smoke_states
         lim = self.limits.for_eval(None)
         states = sample_state_kwargs(n, seed)
@@ -225,14 +237,19 @@ class SandboxPool:
         return [w.limit_report if w else None for w in self._workers]
 
     def protections(self) -> dict[str, Any]:
-        """For ``run.json``: ``require``, what this system offers, and which layers the
-        candidate processes had active (union over the workers' latest reports)."""
+        """For ``run.json``: ``require``, what this system offers, which layers the candidate
+        processes had active (union over the workers' latest records, each measured by its
+        fork server from ``/proc/<pid>`` -- never what the candidate's process said) and the
+        workers' scratch filesystem (tmpfs with caps, or disk)."""
         reps = [r for r in self.limit_reports() if r]
         active = sorted(set().union(*(r.get("active", []) for r in reps))) if reps else []
         missing = sorted(set().union(*(r.get("missing", []) for r in reps))) if reps else []
         notes = sorted(set().union(*(r.get("notes", []) for r in reps))) if reps else []
+        scratch = [w.scratch for w in self._workers if w is not None and w.scratch]
         return {"require": self.limits.require, "support": self.support,
-                "candidate_processes": {"active": active, "missing": missing, "notes": notes},
+                "candidate_processes": {"active": active, "missing": missing, "notes": notes,
+                                        "measured_by": "the fork server, from /proc/<pid>"},
+                "scratch": scratch[0] if scratch else None,
                 "fresh_process_per_candidate": True, "uid_base": self.limits.uid_base}
 
     def _worker(self, i: int) -> WorkerProc:
