@@ -23,7 +23,7 @@ import errno
 import os
 import stat
 from pathlib import PurePosixPath
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 _DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC
 _FILE_FLAGS = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC
@@ -156,5 +156,21 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view):]
 
 
-__all__ = ["UntrustedFileError", "open_under", "open_path", "read_fd", "read_under", "open_file",
+def json_depth_ok(x: Any, limit: int) -> bool:
+    """True when ``x`` (parsed JSON from an untrusted peer) nests no deeper than ``limit``
+    (checked without recursion, so a deep document cannot exhaust the host's stack)."""
+    stack = [(x, 0)]
+    while stack:
+        v, d = stack.pop()
+        if d > limit:
+            return False
+        if isinstance(v, dict):
+            stack.extend((u, d + 1) for u in v.values())
+        elif isinstance(v, list):
+            stack.extend((u, d + 1) for u in v)
+    return True
+
+
+__all__ = ["json_depth_ok", "UntrustedFileError", "open_under", "open_path", "read_fd", "read_under",
+           "open_file",
            "copy_under"]

@@ -30,6 +30,7 @@ import struct
 import time
 from typing import Any
 
+from evonav.untrusted import json_depth_ok
 from evonav.rewards.timers import WALL_FACTOR
 
 _LEN = struct.Struct(">Q")
@@ -94,20 +95,6 @@ def _fail(kind: str, message: str, secs: float) -> dict[str, Any]:
             "error": {"kind": kind, "message": message, "detail": ""}}
 
 
-def _depth(x: Any, limit: int) -> bool:
-    """True when ``x`` (parsed JSON) nests no deeper than ``limit``."""
-    stack = [(x, 0)]
-    while stack:
-        v, d = stack.pop()
-        if d > limit:
-            return False
-        if isinstance(v, dict):
-            stack.extend((u, d + 1) for u in v.values())
-        elif isinstance(v, list):
-            stack.extend((u, d + 1) for u in v)
-    return True
-
-
 def _parse_reply(buf: bytes, expected: int) -> tuple[dict[str, Any], bytes] | None:
     """A child's complete reply, checked (sizes, JSON, nesting); None when malformed."""
     if len(buf) < 16:
@@ -125,7 +112,7 @@ def _parse_reply(buf: bytes, expected: int) -> tuple[dict[str, Any], bytes] | No
         header = json.loads(raw)
     except (ValueError, RecursionError):
         return None
-    if not isinstance(header, dict) or not _depth(header, MAX_HEADER_DEPTH):
+    if not isinstance(header, dict) or not json_depth_ok(header, MAX_HEADER_DEPTH):
         return None
     return header, buf[16 + hn:]
 

@@ -17,6 +17,8 @@ import os
 import struct
 from typing import Any
 
+from evonav.untrusted import json_depth_ok
+
 _LEN = struct.Struct(">Q")
 #: Largest frame the host accepts (a result with its learning curve is ~100 kB), bytes.
 MAX_FRAME_BYTES = 16 << 20
@@ -32,19 +34,6 @@ def send_frame(fd: int, obj: Any) -> None:
     view = memoryview(_LEN.pack(len(data)) + data)
     while view:
         view = view[os.write(fd, view):]
-
-
-def _depth_ok(x: Any, limit: int) -> bool:
-    stack = [(x, 0)]
-    while stack:
-        v, d = stack.pop()
-        if d > limit:
-            return False
-        if isinstance(v, dict):
-            stack.extend((u, d + 1) for u in v.values())
-        elif isinstance(v, list):
-            stack.extend((u, d + 1) for u in v)
-    return True
 
 
 class FrameReader:
@@ -93,7 +82,7 @@ class FrameReader:
             except (ValueError, RecursionError):
                 self.error = "the worker sent a malformed frame"
                 return
-            if not isinstance(obj, dict) or not _depth_ok(obj, MAX_DEPTH):
+            if not isinstance(obj, dict) or not json_depth_ok(obj, MAX_DEPTH):
                 self.error = "the worker sent a malformed frame"
                 return
             self.frames.append(obj)
