@@ -64,64 +64,34 @@ ROWS: dict[str, tuple[dict[str, Any], str | None, str]] = {
                  "128 x 16, mixed crowds shifting towards 20"),
     "shape_128x16_kl": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "target_kl": 0.02},
                         None, "128 x 16, KL target 0.02"),
-    "shape_128x16_lr": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8,
-                         "learning_rate": 3e-4, "_anneal": True}, None,
-                        "128 x 16, lr 3e-4 annealed linearly to 0"),
+    "shape_128x16_lr": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "lr_anneal": True},
+                        None, "128 x 16, lr 3e-4 annealed linearly to 0"),
+    "curr_e1": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1},
+                "0:5;600000:10;1200000:20", "curriculum 5 -> 10 -> 20, 1 epoch of minibatch 256"),
+    "curr_mix_lin": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "lr_anneal": True},
+                     "0:5=0.5,10=0.5;600000:5=0.2,10=0.3,20=0.5;1200000:10=0.25,20=0.75",
+                     "mixed crowds shifting towards 20, lr 3e-4 annealed linearly to 0"),
+    "curr_mix_e2": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 4, "n_epochs": 2},
+                    "0:5=0.5,10=0.5;600000:5=0.2,10=0.3,20=0.5;1200000:10=0.25,20=0.75",
+                    "mixed crowds shifting towards 20, 2 epochs of minibatch 512"),
 }
 
 MARKS = (500_000, 1_000_000, 2_000_000, 3_000_000)
 
 
 def algo_of(row: str) -> Any:
-    """The AlgoConfig of a row (the anneal is applied by :func:`run_row`)."""
+    """The AlgoConfig of a row: ``ppo_laptop`` with the row's overrides."""
     from evonav.rl.algo import get_algo_config
 
-    over = {k: v for k, v in ROWS[row][0].items() if not k.startswith("_")}
-    return get_algo_config({"preset": "ppo_laptop", **over})
+    return get_algo_config({"preset": "ppo_laptop", **ROWS[row][0]})
 
 
 def run_row(row: str, steps: int, seed: int, every: int, episodes: int, outdir: Path) -> dict:
-    over, crowd, _ = ROWS[row]
-    algo = algo_of(row)
-    if over.get("_anneal"):
-        _patch_anneal(algo.learning_rate)
-    try:
-        rec = run_one(algo, "crowdnav_laptop", EVAL_HUMANS, steps, seed, every, episodes, outdir,
-                      crowd=crowd)
-    finally:
-        _unpatch_anneal()
-    rec.update(row=row, what=ROWS[row][2], anneal=bool(over.get("_anneal")))
+    over, crowd, what = ROWS[row]
+    rec = run_one(algo_of(row), "crowdnav_laptop", EVAL_HUMANS, steps, seed, every, episodes,
+                  outdir, crowd=crowd)
+    rec.update(row=row, what=what, anneal=bool(over.get("lr_anneal")))
     return rec
-
-
-_ORIG: dict[str, Any] = {}
-
-
-def _patch_anneal(lr0: float) -> None:
-    """Linear lr anneal to 0 over the run: SB3 takes a schedule ``f(progress_remaining)``;
-    ``build_model`` passes the float, so the benchmark swaps in the schedule here."""
-    import evonav.rl.model as m
-
-    _ORIG["build"] = m.build_model
-
-    def build(algo: Any, policy: Any, env: Any, **kw: Any) -> Any:
-        model = _ORIG["build"](algo, policy, env, **kw)
-        model.learning_rate = lambda p: lr0 * p
-        model._setup_lr_schedule()
-        return model
-
-    m.build_model = build
-    import evonav.rl.train as t
-
-    t.build_model = build
-
-
-def _unpatch_anneal() -> None:
-    if "build" in _ORIG:
-        import evonav.rl.model as m
-        import evonav.rl.train as t
-
-        m.build_model = t.build_model = _ORIG.pop("build")
 
 
 def _sr_at(rec: dict, mark: int) -> float:

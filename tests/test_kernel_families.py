@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 #: Modules whose tests compare floats between two code paths (batch shapes, layouts, impls).
 MODULES = ("tests/test_rl_evaluate_fast.py", "tests/test_rl_bf16.py", "tests/test_rl_flatobs.py",
@@ -31,8 +33,8 @@ def test_float_sensitive_tests_pass_under_a_second_kernel_family(tmp_path) -> No
                             "print(torch.backends.cpu.get_cpu_capability())"],
                            capture_output=True, text=True, env=env, check=True)
     assert probe.stdout.strip() == "DEFAULT", probe.stdout  # the switch really took effect
-    assert torch.backends.cpu.get_cpu_capability() != "DEFAULT" or \
-        os.environ.get("ATEN_CPU_CAPABILITY") == "default"
+    if torch.backends.cpu.get_cpu_capability() == "DEFAULT":
+        pytest.skip("this process already runs the DEFAULT kernels: no second family to compare")
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                         "-o", "addopts=-m 'not slow and not ray and not llm'", *MODULES],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)

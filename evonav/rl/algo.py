@@ -33,6 +33,10 @@ class AlgoConfig:
             bootstrapped (CrowdNav++: off, a timeout is terminal with reward 0).
         target_kl: stop a PPO update's epochs early when the approximate KL exceeds 1.5x this
             (None = never; SB3's meaning).
+        lr_anneal: anneal the learning rate linearly from ``learning_rate`` to 0 over the
+            training's env-steps (SB3 ``LinearSchedule``; CleanRL's ``anneal_lr``; CrowdNav++:
+            off). Left out of :meth:`to_dict` while False, so run keys made before the field
+            existed stay valid.
     """
 
     algo: Literal["ppo", "a2c"] = "ppo"
@@ -52,6 +56,7 @@ class AlgoConfig:
     normalize_reward: bool = False
     bootstrap_timeouts: bool = False
     target_kl: float | None = None
+    lr_anneal: bool = False
 
     def __post_init__(self) -> None:
         if self.algo not in ("ppo", "a2c"):
@@ -63,6 +68,8 @@ class AlgoConfig:
             raise ValueError("num_envs * n_steps must be divisible by n_minibatches")
         if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
             raise ValueError("learning_rate must be a positive finite number")
+        if not isinstance(self.lr_anneal, bool):
+            raise ValueError(f"AlgoConfig.lr_anneal must be true or false, got {self.lr_anneal!r}")
 
     @property
     def rollout_steps(self) -> int:
@@ -70,7 +77,11 @@ class AlgoConfig:
         return self.num_envs * self.n_steps
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields as a dict (run keys hash it); ``lr_anneal`` only when True."""
+        d = asdict(self)
+        if not self.lr_anneal:
+            del d["lr_anneal"]
+        return d
 
 
 #: Named hyper-parameter sets. "ppo_paper" = CrowdNav++ arguments.py; "ppo_laptop" = the laptop

@@ -30,13 +30,13 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from evonav.rl.crowd_schedule import (CrowdPhase, CrowdSchedule, crowd_spec, group_seed,
                                       parse_schedule)
+from evonav.sim.env import BatchedVecEnv
 
 
-class MixedCrowdVecEnv(VecEnv):
+class MixedCrowdVecEnv(BatchedVecEnv):
     """``num_envs`` training envs split over crowd sizes (one batched env per size).
 
     Args:
@@ -48,6 +48,8 @@ class MixedCrowdVecEnv(VecEnv):
         schedule: the :class:`CrowdSchedule`; the env starts in ``phase``.
 
     Env ``i``'s crowd size is :attr:`human_nums` ``[i]``; groups are contiguous, sizes ascending.
+    The groups are built at the first :meth:`reset` after a phase or seed change (SB3 seeds the
+    env right after constructing it, so building in ``__init__`` would build them twice).
     """
 
     def __init__(self, sim_cfg: Any, num_envs: int, reward: Any, seed: int,
@@ -67,23 +69,28 @@ class MixedCrowdVecEnv(VecEnv):
         self.set_phase(phase)
 
     def set_phase(self, phase: int) -> None:
-        """Rebuild the groups for ``phase`` (call :meth:`reset` before stepping again)."""
+        """Switch to ``phase``: its groups are built at the next :meth:`reset` (call it before
+        stepping again)."""
+        self.close()
+        self.groups = []
+        self._counts = self.schedule.phases[phase].counts(self.num_envs)
+        self.human_nums = np.concatenate([np.full(n, h) for h, n in self._counts])
+        self._bounds = np.cumsum([0] + [n for _, n in self._counts])
+        self.phase = int(phase)
+
+    def _build(self) -> None:
         from evonav.sim.env import CrowdNavVecEnv
 
-        for g in self.groups:
-            g.close()
-        counts = self.schedule.phases[phase].counts(self.num_envs)
         self.groups = [CrowdNavVecEnv(n, self.sim_cfg.replace(human_num=h), reward=self.reward,
-                                      seed=group_seed(self.base_seed, phase, gi))
-                       for gi, (h, n) in enumerate(counts)]
-        self.human_nums = np.concatenate([np.full(n, h) for h, n in counts])
-        self._bounds = np.cumsum([0] + [n for _, n in counts])
-        self.phase = int(phase)
+                                      seed=group_seed(self.base_seed, self.phase, gi))
+                       for gi, (h, n) in enumerate(self._counts)]
 
     def _cat(self, parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def reset(self) -> dict[str, np.ndarray]:
+        if not self.groups:
+            self._build()
         return self._cat([g.reset() for g in self.groups])
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -101,26 +108,12 @@ class MixedCrowdVecEnv(VecEnv):
         """Restart every group's stream from ``seed`` (rebuilds the current phase)."""
         if seed is not None:
             self.base_seed = int(seed)
-            self.set_phase(self.phase)
+            self.set_phase(self.phase)  # rebuilt from the new seed at the next reset
         return [seed] * self.num_envs
 
     def close(self) -> None:
         for g in self.groups:
             g.close()
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None,
-                   **method_kwargs: Any) -> list[Any]:
-        fn = getattr(self, method_name)
-        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
 
 def find_mixed(venv: Any) -> MixedCrowdVecEnv | None:

@@ -212,9 +212,9 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
                               nn.functional.linear(self.v(hum), wt[2 * e:], bs[2 * e:])], 1)
             else:
                 qkv = nn.functional.linear(hum, wt, bs)             # (N, 3E)
-            pad = qkv.new_zeros(b * lk, 3 * e).index_copy(0, dst, qkv)
+            pad = qkv.new_zeros(b * lk, 3 * e).index_copy_(0, dst, qkv)  # in place: no clone
             pad = pad.view(b, lk, 3, nh, dh).permute(2, 0, 3, 1, 4)  # (3, B, nh, L, dh)
-            q, k, v = pad[0], pad[1], pad[2]
+            q, k, v = pad.unbind(0)  # one stacked gradient in backward (pad[i] allocates three)
             score = th.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))
             score = score + neg[:, None, None, :]
             o = th.matmul(th.softmax(score, dim=-1), v)              # (B, nh, L, dh)

@@ -25,7 +25,12 @@ def build_model(algo: AlgoConfig, policy: PolicyConfig, env: Any, *, seed: int,
                          f"{policy.algo!r}")
     env = finite_action_space(env)
     pol, kw = policy_spec(policy, obs_layout)
-    common = dict(learning_rate=algo.learning_rate, n_steps=algo.n_steps, gamma=algo.gamma,
+    lr: Any = algo.learning_rate
+    if algo.lr_anneal:
+        from stable_baselines3.common.utils import LinearSchedule
+
+        lr = LinearSchedule(algo.learning_rate, 0.0, 1.0)  # progress_remaining 1 -> 0: lr -> 0
+    common = dict(learning_rate=lr, n_steps=algo.n_steps, gamma=algo.gamma,
                   gae_lambda=algo.gae_lambda, ent_coef=algo.ent_coef, vf_coef=algo.vf_coef,
                   max_grad_norm=algo.max_grad_norm, policy_kwargs=kw, seed=seed, device=device,
                   verbose=0)

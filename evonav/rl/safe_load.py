@@ -47,8 +47,11 @@ ROLLOUT_STATE = {"_last_obs": None, "_last_episode_starts": None, "_last_origina
                  "_last_lstm_states": None}
 BUFFERS = ("ep_info_buffer", "ep_success_buffer")
 SCHEDULES = ("lr_schedule", "clip_range", "clip_range_vf")
+#: ``learning_rate`` is pickled when it is a schedule (``AlgoConfig.lr_anneal``: SB3's
+#: ``LinearSchedule``); it is replaced by its readable start value, never unpickled.
 KNOWN_SERIALIZED = frozenset({"policy_class", "policy_kwargs", "observation_space", "action_space",
-                              "rollout_buffer_class", *ROLLOUT_STATE, *BUFFERS, *SCHEDULES})
+                              "rollout_buffer_class", "learning_rate", *ROLLOUT_STATE, *BUFFERS,
+                              *SCHEDULES})
 
 _BOX = re.compile(r"'(\w+)': Box\(([-+\w.]+), ([-+\w.]+), \((\d+(?:, \d+)*,?)\), (float32|float64)\)")
 _CONST = re.compile(r"ConstantSchedule\(val=([-+\w.]+)\)")
@@ -268,6 +271,9 @@ def _replacements(data: dict[str, Any], cls: Any, policy: Any, path: Any) -> dic
     for k in BUFFERS:
         rep[k] = deque(maxlen=int(data.get("_stats_window_size", 100) or 100))
     lr = data.get("learning_rate")
+    if isinstance(lr, dict):  # a pickled schedule: its start from the readable fields, or NaN
+        lr = _float(lr.get("start", "nan"), "learning_rate") if "start" in lr else float("nan")
+        rep["learning_rate"] = lr
     rep["lr_schedule"] = _schedule(data.get("lr_schedule"), lr if isinstance(lr, float) else None)
     for k in ("clip_range", "clip_range_vf"):
         if k in serialized:

@@ -76,7 +76,26 @@ class SeedStream:
         return None if self._list is None else len(self._list) - self._pos
 
 
-class CrowdNavVecEnv(VecEnv):
+class BatchedVecEnv(VecEnv):
+    """A ``VecEnv`` whose N envs live in one Python object (a batched simulator): SB3's
+    per-env attribute and method access all answer from that object."""
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None,
+                   **method_kwargs: Any) -> list[Any]:
+        fn = getattr(self, method_name)
+        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class CrowdNavVecEnv(BatchedVecEnv):
     """N CrowdNav++ envs stepped in one call (SB3 ``VecEnv``).
 
     Args:
@@ -209,20 +228,6 @@ class CrowdNavVecEnv(VecEnv):
         """Restart the training seed stream from ``seed`` at the next reset."""
         self._seeds = [seed] * self.num_envs
         return [seed] * self.num_envs
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None,
-                   **method_kwargs: Any) -> list[Any]:
-        fn = getattr(self, method_name)
-        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: Any, indices: Any = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
 
     # ---------------------------------------------------------------- extras
     def pop_records(self) -> list[EpisodeRecord]:
