@@ -23,6 +23,23 @@ def test_spec_forms_agree_and_bad_specs_fail() -> None:
             parse_schedule(bad)
 
 
+def test_relative_starts_resolve_per_training_length() -> None:
+    rel = parse_schedule("0:5;20%:10;40%:20")
+    assert rel.relative and parse_schedule(rel.to_spec()) == rel == parse_schedule(rel.label())
+    assert rel.to_spec()[1]["from"] == "20%"
+    assert rel.resolve(3_000_000) == parse_schedule("0:5;600000:10;1200000:20")
+    assert rel.resolve(800_000) == parse_schedule("0:5;160000:10;320000:20")
+    absolute = parse_schedule("0:5;600000:10")
+    assert absolute.resolve(10) is absolute
+    # 20 % and 40 % of 2 steps round to 0 and 1: the later phase at step 0 wins
+    assert rel.resolve(2) == parse_schedule("0:10;1:20")
+    with pytest.raises(ValueError, match="resolve"):
+        rel.phase_at(0)
+    for bad in ("0:5;20%:10;900000:20", "0%:5;100%:20", "10%:5", "0:5;40%:10;20%:20"):
+        with pytest.raises(ValueError):
+            parse_schedule(bad)
+
+
 def test_counts_split_num_envs_by_share() -> None:
     ph = parse_schedule("0:5=0.25,10=0.25,20=0.5").phases[0]
     assert ph.counts(16) == ((5, 4), (10, 4), (20, 8))
@@ -140,6 +157,19 @@ def test_train_candidate_records_the_schedule(tmp_path) -> None:
     with pytest.raises(ValueError, match="crowd"):
         train_candidate("crowdnav", algo, "crowdnav_laptop", None, 64, 0, tmp_path / "x",
                         env_factory=fake_env_factory, crowd="0:5")
+
+
+def test_train_candidate_resolves_a_relative_schedule_for_its_length(tmp_path) -> None:
+    from evonav.rl.train import train_candidate
+
+    algo = {"preset": "ppo_laptop", "num_envs": 4, "n_steps": 32, "n_epochs": 1,
+            "n_minibatches": 2}
+    r = train_candidate("crowdnav", algo, "crowdnav_laptop", SimConfig(human_num=5), 512, 0,
+                        tmp_path, log_formats=(), save_model=False, crowd="0:5;50%:20")
+    assert r.ok, r.failure
+    assert r.extra["crowd"] == parse_schedule("0:5;50%:20").to_spec()  # as given (run keys)
+    assert r.extra["crowd_resolved"] == parse_schedule("0:5;256:20").to_spec()
+    assert r.extra["crowd_switches"] == [[256, 1]]
 
 
 # ------------------------------------------------------------------ params -> configs -> tasks

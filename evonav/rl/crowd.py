@@ -160,19 +160,25 @@ def curriculum_callback(schedule: CrowdSchedule) -> Any:
     return CrowdCurriculumCallback()
 
 
-def crowd_setup(crowd: Any, factory: Any, custom_factory: bool) -> tuple[Any, Any, Any]:
+def crowd_setup(crowd: Any, factory: Any, custom_factory: bool,
+                total_steps: int) -> tuple[Any, Any, Any]:
     """``(env_factory, callback or None, spec or None)`` for :func:`~evonav.rl.train.
-    train_candidate`'s ``crowd`` argument; no schedule leaves the factory as it is."""
-    sched = parse_schedule(crowd)
-    if sched is None:
+    train_candidate`'s ``crowd`` argument (a relative schedule is resolved for a training of
+    ``total_steps`` env-steps; the spec returned is the schedule as given, the callback's
+    ``schedule`` the resolved one); no schedule leaves the factory as it is."""
+    given = parse_schedule(crowd)
+    if given is None:
         return factory, None, None
+    sched = given.resolve(int(total_steps))
     if custom_factory:
         raise ValueError("crowd schedules build their own env: pass crowd or env_factory, not both")
 
     def mixed_factory(sim_cfg: Any, num_envs: int, reward: Any, seed: int) -> MixedCrowdVecEnv:
         return MixedCrowdVecEnv(sim_cfg, num_envs, reward, seed, sched)
 
-    return mixed_factory, curriculum_callback(sched), sched.to_spec()
+    cb = curriculum_callback(sched)
+    cb.schedule = sched
+    return mixed_factory, cb, given.to_spec()
 
 
 __all__ = ["crowd_spec", "crowd_setup", "CrowdPhase", "CrowdSchedule", "parse_schedule", "group_seed", "MixedCrowdVecEnv",

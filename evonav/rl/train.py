@@ -135,7 +135,7 @@ def train_candidate(
     factory = env_factory or default_env_factory
     from evonav.rl.crowd import crowd_setup
 
-    factory, crowd_cb, crowd_spec = crowd_setup(crowd, factory, env_factory is not None)
+    factory, crowd_cb, crowd_spec = crowd_setup(crowd, factory, env_factory is not None, steps)
     callbacks = [*callbacks, *([crowd_cb] if crowd_cb is not None else [])]
 
     result = TrainResult(ok=True, reward=spec.name, reward_kind=spec.kind, algo=acfg.algo,
@@ -199,6 +199,8 @@ def train_candidate(
         result.curve = cb.rows
         if crowd_cb is not None:
             result.extra["crowd_switches"] = [list(x) for x in crowd_cb.switches]
+            if crowd_cb.schedule.to_spec() != crowd_spec:  # a relative schedule, as run
+                result.extra["crowd_resolved"] = crowd_cb.schedule.to_spec()
         if ccb is not None:
             from evonav.rl.components import finish
 
