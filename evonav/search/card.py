@@ -224,7 +224,8 @@ class CardSearch:
         it: dict[str, Any] = {"iteration": k, "id": cid, "response": text, "source": source,
                               "valid": err is None, "tries": tries, "error": err, "tpe": None,
                               "trained": False, "success": None, "rates": {}, "costs": [],
-                              "banked": 0, "answer_errors": list(self._answer_errors)}
+                              "banked": 0, "answer_errors": list(self._answer_errors),
+                              **rd.designer_record(text)}
         if err is not None:
             it["feedback"] = P.EXEC_ERROR.substitute(error=err)
             return it

@@ -106,7 +106,8 @@ class EurekaSearch:
             source, err = rd.prepare(c.text, self.checker)
             samples.append({"id": cid, "iteration": i, "sample": j, "response": c.text,
                             "source": source, "valid": err is None, "error": err,
-                            "success": None, "rates": {}, "feedback": None})
+                            "success": None, "rates": {}, "feedback": None,
+                            **rd.designer_record(c.text)})
         ok = [s for s in samples if s["valid"]]
         rdir = self.outdir / "iterations" / f"i{i:02d}"
         results = self.train(self.tcfg, [(s["id"], s["source"]) for s in ok], rdir,

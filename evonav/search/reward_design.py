@@ -297,10 +297,21 @@ def write_best(outdir: Path, cid: str, source: str, score: float, **meta: Any) -
                                     "score": float(score), **meta})
 
 
+def designer_record(text: str) -> dict[str, Any]:
+    """``{"offline_edit": record}`` for an answer of the offline designer (what it read, which
+    rule fired and why, the edits: :func:`evonav.llm.offline.reward_design.edit_record`), kept in
+    the iteration files; ``{}`` for a model's answer, so those files stay as they were."""
+    from evonav.llm.offline.reward_design import edit_record
+
+    rec = edit_record(text)
+    return {} if rec is None else {"offline_edit": rec}
+
+
 def load_json(path: Path) -> Any | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
 __all__ = ["TrainingConfig", "training_config", "with_components", "prepare", "train_all",
            "failure_text", "training_success", "final_rates", "rates_line", "stats_text",
-           "cost_rows", "write_best", "component_rows", "load_json", "TERMS_FUNC"]
+           "cost_rows", "write_best", "component_rows", "load_json", "designer_record",
+           "TERMS_FUNC"]

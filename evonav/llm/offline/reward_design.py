@@ -6,12 +6,19 @@ such a conversation without a model, with the genetic-programming library of thi
 
 * the code it edits is the last fenced block of an ``assistant`` message that it can read back
   as a genome (its own earlier answer); without one it draws a fresh random genome;
-* the edit follows the last ``user`` message: an outcome line ``SR=.. CR=.. TR=..`` (the loops
-  put one in their feedback) drives :func:`~evonav.llm.offline.feedback.refine_metrics`,
-  followed by one random :func:`~evonav.llm.offline.operators.mutate_once` edit (so the K
-  samples of one Eureka request differ: refine_metrics alone is nearly deterministic); an
-  execution error, or a conversation with no readable code, gives a fresh genome; otherwise one
-  :func:`~evonav.llm.offline.operators.mutate_once` edit;
+* the edit follows the last ``user`` message, read with the method's own feedback (the
+  method is told by the conversation's system prompt, :func:`~evonav.llm.offline.rd_feedback.
+  method_of`): in an Eureka conversation the reward reflection's per-component statistics and
+  task score; in a CARD conversation its process, trajectory and preference feedback (rules in
+  :mod:`evonav.llm.offline.rd_rules`). Eureka's answers then get one random edit that leaves the
+  rules' edits alone, so the K samples of a request differ;
+* fallback (any other conversation, or feedback without those statistics): an outcome line
+  ``SR=.. CR=.. TR=..`` drives :func:`~evonav.llm.offline.feedback.refine_metrics`, followed by
+  one random :func:`~evonav.llm.offline.operators.mutate_once` edit; an execution error, or a
+  conversation with no readable code, gives a fresh genome; otherwise one random edit;
+* every answer says what it read and did: ``Changes:``, ``Feedback read:`` and ``Rules:`` lines
+  and one ``Offline designer record: {json}`` line (:func:`edit_record`) before the code, so
+  the transcript and the loops' iteration files keep it;
 * sample ``i`` of a request uses draws seeded from (request digest, sample index), so the n
   samples of one request differ and a rerun gives the same answers.
 
@@ -27,17 +34,25 @@ import json
 import random
 import re
 import time
+from typing import Any
 
 from evonav.llm.chat import CallStats, ChatRequest, Completion
 from evonav.llm.offline import feedback as fb_ops
 from evonav.llm.offline import operators as ops
+from evonav.llm.offline import rd_feedback as rdf
+from evonav.llm.offline import rd_rules
 from evonav.llm.offline.components import LIBRARY, PRELUDE
 from evonav.llm.offline.genome import Genome
+from evonav.llm.offline.rd_rules import Rule
 from evonav.llm.offline.transforms import HEADER_IMPORTS
 
-#: Model name in record keys and usage tables (bump when the answers change).
-OFFLINE_RD_MODEL = "evonav-offline-rd-2"
+#: Model name in record keys and usage tables (bump when the answers change: it is part of
+#: every recorded request's key, so a changed designer never replays stale answers; rd-3 reads
+#: each method's own feedback).
+OFFLINE_RD_MODEL = "evonav-offline-rd-3"
 RD_TAG = "# evonav-rd-genome: "
+#: Prefix of the answer line holding the record of what was read and edited.
+RECORD_TAG = "Offline designer record: "
 
 _FENCE = re.compile(r"```(?:python|py)?[ \t]*\n(.*?)```", re.S)
 _RATE = re.compile(r"\b(SR|CR|TR)\s*=\s*(-?\d+(?:\.\d+)?)")
@@ -106,24 +121,114 @@ def _last_genome(messages: tuple[tuple[str, str], ...]) -> Genome | None:
     return None
 
 
-def answer(messages: tuple[tuple[str, str], ...], rng: random.Random) -> tuple[str, str]:
-    """``(answer text, what was done)`` for one sample of a conversation."""
-    g = _last_genome(messages)
-    last_user = next((t for r, t in reversed(messages) if r == "user"), "")
+def _fallback(g: Genome | None, last_user: str, rng: random.Random
+              ) -> tuple[Genome, list[ops.Edit], list[Rule]]:
+    """The answer when no method feedback was read (the designer's behaviour before it read
+    component statistics and trajectories): a fresh genome without a reward of ours or after an
+    execution error; the outcome-rates line through ``refine_metrics`` plus one random edit;
+    else one random edit."""
     rates = {k: float(v) for k, v in _RATE.findall(last_user)}
     low = last_user.lower()
-    if g is None or (not rates and any(w in low for w in _ERROR_WORDS)):
-        g, why = ops.random_genome(rng), "fresh random reward"
-    elif {"SR", "CR", "TR"} <= set(rates):
+    if g is None:
+        return ops.random_genome(rng), [], [_why("fresh", "no reward of ours in the "
+                                                          "conversation: fresh random reward")]
+    if not rates and any(w in low for w in _ERROR_WORDS):
+        return ops.random_genome(rng), [], [_why("fresh", "the last reward failed to run: "
+                                                          "fresh random reward")]
+    if {"SR", "CR", "TR"} <= set(rates):
         edits, diag = fb_ops.refine_metrics(g, rates, rng)
         # refine_metrics is nearly deterministic; one random edit makes the samples of a
         # request differ, as a model's samples at temperature > 0 do
         edits += ops.mutate_once(g, rng)
-        why = "; ".join([*diag, *(ops.describe(e) for e in edits)])
-    else:
-        why = "; ".join(ops.describe(e) for e in ops.mutate_once(g, rng))
+        return g, edits, [_why("rates", "; ".join(diag) or "outcome rates")]
+    return g, ops.mutate_once(g, rng), [_why("mutate", "no feedback read: one random edit")]
+
+
+def _why(rule: str, why: str) -> Rule:
+    return {"rule": rule, "term": None, "why": why}
+
+
+def _eureka_read(fb: rdf.EurekaReflection) -> dict[str, Any]:
+    return {"components": sorted(fb.components),
+            "windows": max((len(v) for v in fb.components.values()), default=0),
+            "task_score_max": max(fb.success) if fb.success else None, "rates": fb.rates}
+
+
+def _card_read(fb: rdf.CardFeedback) -> dict[str, Any]:
+    if fb.kind == "preference":
+        return {"kind": fb.kind, "accuracy": fb.accuracy, "n_success": fb.n_success,
+                "n_failure": fb.n_failure,
+                "highest_failure": fb.high_failure.outcome if fb.high_failure else None}
+    return {"kind": fb.kind, "rates": fb.rates, "success_points": list(fb.success_points),
+            "highest_return": fb.best.outcome if fb.best else None,
+            "lowest_return": fb.worst.outcome if fb.worst else None}
+
+
+def decide(messages: tuple[tuple[str, str], ...], rng: random.Random
+           ) -> tuple[Genome, dict[str, Any]]:
+    """The genome of one answer and its record: ``{"designer", "method", "feedback", "read",
+    "rules", "edits"}`` (which method's conversation, which feedback was read and what it said,
+    which rules fired and why, the edits made). Eureka conversations are edited from the
+    component statistics of the reward reflection, CARD conversations from their trajectory,
+    process and preference feedback (:mod:`evonav.llm.offline.rd_rules`); any other
+    conversation, or feedback that holds none of those, takes :func:`_fallback`."""
+    method = rdf.method_of(messages)
+    g = _last_genome(messages)
+    last_user = next((t for r, t in reversed(messages) if r == "user"), "")
+    feedback, read = "none", {}
+    edits: list[ops.Edit] = []
+    rules: list[Rule] = []
+    if g is not None and method == "eureka":
+        fe = rdf.parse_eureka(last_user)
+        if fe is not None:
+            feedback, read = "component statistics", _eureka_read(fe)
+            g, edits, rules = rd_rules.eureka_edits(g, fe, rng)
+            if rules and rules[0]["rule"] != "rewrite":
+                edits += rd_rules.diversify(g, rng, edits)
+    elif g is not None and method == "card":
+        fc = rdf.parse_card(last_user)
+        if fc is not None:
+            feedback = ("trajectory preference" if fc.kind == "preference"
+                        else "process and trajectories")
+            read = _card_read(fc)
+            before = emit_components(g)
+            edits, rules = rd_rules.card_edits(g, fc, rng)
+            if emit_components(g) == before:
+                edits += ops.mutate_once(g, rng)
+    if not rules:
+        if feedback == "none":
+            feedback = "outcome rates" if _RATE.search(last_user) else "none"
+        g, edits, rules = _fallback(g, last_user, rng)
+    return g, {"designer": OFFLINE_RD_MODEL, "method": method, "feedback": feedback,
+               "read": read, "rules": rules, "edits": [ops.describe(e) for e in edits]}
+
+
+def answer(messages: tuple[tuple[str, str], ...], rng: random.Random) -> tuple[str, str]:
+    """``(answer text, what was done)`` for one sample of a conversation. The text holds the
+    record of :func:`decide` (readable lines and one ``Offline designer record: {json}``
+    line, see :func:`edit_record`) before the code block."""
+    g, rec = decide(messages, rng)
+    why = "; ".join([*(f"{r['rule']}: {r['why']}" for r in rec["rules"]), *rec["edits"]])
+    rule_line = "; ".join(f"{r['rule']} ({r['why']})" for r in rec["rules"])
     code = emit_components(g)
-    return f"Changes: {why}.\n\n```python\n{code}```\n", why
+    text = (f"Changes: {'; '.join(rec['edits']) or 'new reward'}.\n"
+            f"Feedback read: {rec['feedback']} ({rec['method'] or 'unknown method'}).\n"
+            f"Rules: {rule_line}.\n"
+            f"{RECORD_TAG}{json.dumps(rec, sort_keys=True, separators=(',', ':'))}\n\n"
+            f"```python\n{code}```\n")
+    return text, why
+
+
+def edit_record(text: str) -> dict[str, Any] | None:
+    """The record an offline answer carries (:func:`decide`), or None for any other text."""
+    for line in text.splitlines():
+        if line.startswith(RECORD_TAG):
+            try:
+                rec = json.loads(line[len(RECORD_TAG):])
+            except ValueError:
+                return None
+            return rec if isinstance(rec, dict) else None
+    return None
 
 
 class OfflineRewardDesigner:
@@ -149,5 +254,5 @@ class OfflineRewardDesigner:
         return out, CallStats(http_calls=0, latency_s=dt)
 
 
-__all__ = ["OFFLINE_RD_MODEL", "OfflineRewardDesigner", "emit_components", "parse_components",
-           "answer"]
+__all__ = ["OFFLINE_RD_MODEL", "RECORD_TAG", "OfflineRewardDesigner", "emit_components",
+           "parse_components", "answer", "decide", "edit_record"]
