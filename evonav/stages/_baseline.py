@@ -17,6 +17,7 @@ from typing import Any, Callable
 import pandas as pd
 
 from evonav.llm.conversation import make_chat
+from evonav.report.proposer_reading import proposer_reading
 from evonav.runrecord import start_run, write_json
 from evonav.search import reward_design as rd
 from evonav.search import no_winner
@@ -76,6 +77,7 @@ def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, sett
         gpu = costs[costs["device"].astype(str).str.startswith("cuda")] if len(costs) else costs
         metrics: dict[str, Any] = {
             "setting": setting, "proposer": chat.name,
+            "proposer_reading": proposer_reading(chat.name),
             "trainings": int(len(costs)), "failed_trainings": int((~costs["ok"].astype(bool)).sum())
             if len(costs) else 0,
             "env_steps": int(costs["env_steps"].sum()) if len(costs) else 0,

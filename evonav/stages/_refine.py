@@ -9,6 +9,7 @@ import pandas as pd
 
 from evonav.llm.factory import make_proposer
 from evonav.report.figures import plot_learning_curves, plot_round_metrics
+from evonav.report.proposer_reading import proposer_reading
 from evonav.rewards.confine import sandbox_record
 from evonav.runrecord import start_run, write_json
 from evonav.search.refine import METRIC_KEYS, RefineConfig, RefineSearch, is_measured
@@ -57,6 +58,7 @@ def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
             "train_cpu_s": float(costs["cpu_s"].sum()) if len(costs) else 0.0,
             "train_gpu_s": float(costs["gpu_s"].sum()) if len(costs) and "gpu_s" in costs else 0.0,
             "llm_usage": usage, "proposer": getattr(proposer, "name", "?"),
+            "proposer_reading": proposer_reading(getattr(proposer, "name", None)),
             "offline_library": getattr(proposer, "library", None),
             "ranking_fallback": bool(ranking.fallback),
         }

@@ -17,6 +17,7 @@ from typing import Any
 from evonav.data.dataset import TrajectoryDataset
 from evonav.llm.factory import make_proposer
 from evonav.report.figures import plot_convergence
+from evonav.report.proposer_reading import proposer_reading
 from evonav.rewards.builtin import CROWDNAV_REWARD_SOURCE, SEED_REWARD_SOURCE
 from evonav.rewards.sandbox import SandboxLimits, SandboxPool
 from evonav.runrecord import start_run, write_json
@@ -85,6 +86,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
             r.log("generation %d had no valid candidate (fell back to earlier valid ones)", g)
         metrics.update({"seed_score1": refs["seed"], "crowdnav_score1": refs["crowdnav"],
                         "proposer": getattr(proposer, "name", "?"), "setting": setting,
+                        "proposer_reading": proposer_reading(getattr(proposer, "name", None)),
                         "offline_library": getattr(proposer, "library", None),
                         "dataset_frames": ds.num_frames()})
         plot_convergence(search.convergence(), outdir / "convergence.png",
