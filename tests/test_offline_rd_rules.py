@@ -117,7 +117,8 @@ def test_eureka_flat_components_dropped_or_rescaled():
     r = next(x for x in record["rules"] if x["rule"] == "flat")
     assert r["term"] == "time_cost" and g.terms["time_cost"]["w"] == pytest.approx(0.015)
     # terminal terms are event counts: a collision penalty that never fired is kept
-    g, record = ask(EUREKA, g0, eureka_text(windows(**dict(BASE, collision_penalty=lambda k: 0.0))))
+    quiet = dict(BASE, collision_penalty=lambda k: 0.0)
+    g, record = ask(EUREKA, g0, eureka_text(windows(**quiet)))
     assert "collision_penalty" in g.terms and "flat" not in rules(record)
 
 
@@ -130,6 +131,12 @@ def test_eureka_component_against_success_is_weakened_unless_collisions():
     assert g.terms["safety_linear"]["w"] == pytest.approx(0.7 * g0.terms["safety_linear"]["w"])
     _, record = ask(EUREKA, g0, eureka_text(windows(**against), {"CR": 0.3}))
     assert "against_success" not in rules(record)
+    # noisy: r = -0.75 fires the rule, r = -0.55 does not
+    wobble = (1, -1, 1, -1, 1, -1, 1, -1, 1, -1)
+    for slope, fires in ((0.01, True), (0.005, False)):
+        noisy = dict(BASE, safety_linear=lambda k, a=slope: -0.05 - a * k + 0.03 * wobble[k])
+        _, record = ask(EUREKA, g0, eureka_text(windows(**noisy), {"CR": 0.02}))
+        assert ("against_success" in rules(record)) is fires, (slope, record["rules"])
 
 
 def test_eureka_zero_success_rewrites_and_no_statistics_falls_back():
@@ -142,6 +149,7 @@ def test_eureka_zero_success_rewrites_and_no_statistics_falls_back():
                                         "of training: SR=0.100 CR=0.800 TR=0.100")
     g, record = ask(EUREKA, g0, text)
     assert rules(record) == ["rates"] and "safety" in record["rules"][0]["why"]
+    assert record["feedback"] == "outcome rates"
     assert g.terms["collision_penalty"]["w"] > g0.terms["collision_penalty"]["w"]
 
 
@@ -171,7 +179,8 @@ def test_card_preference_targets_the_failure_the_reward_prefers(outcome):
     text = s._preference_text(s._tpe("x"), False)
     g0 = genome()
     g, record = ask(CARD, g0, text)
-    assert record["feedback"] == "trajectory preference" and rules(record) == [f"prefers_{outcome}"]
+    assert record["feedback"] == "trajectory preference"
+    assert rules(record) == [f"prefers_{outcome}"]
     if outcome == "collision":
         assert g.terms["collision_penalty"]["w"] == pytest.approx(30.0)
         assert g.terms["safety_linear"]["w"] > g0.terms["safety_linear"]["w"]
@@ -233,7 +242,12 @@ def test_answer_carries_its_record_and_unknown_conversations_fall_back():
                    ("user", "SR=0.1 CR=0.8 TR=0.1")), random.Random(0))
     assert r["method"] is None and rules(r) == ["rates"] and r["feedback"] == "outcome rates"
     _, r = decide((("system", "s"), ("user", "u")), random.Random(0))
-    assert rules(r) == ["fresh"]
+    assert rules(r) == ["fresh"] and r["feedback"] == "none"
+    err = P.EXEC_ERROR.substitute(error="exception: line 7: ZeroDivisionError")
+    g0 = genome()
+    g, r = ask(CARD, g0, err)
+    assert rules(r) == ["fresh"] and r["feedback"] == "execution error"
+    assert emit_components(g) != emit_components(g0)
     assert json.loads(json.dumps(r)) == r
 
 

@@ -122,26 +122,27 @@ def _last_genome(messages: tuple[tuple[str, str], ...]) -> Genome | None:
 
 
 def _fallback(g: Genome | None, last_user: str, rng: random.Random
-              ) -> tuple[Genome, list[ops.Edit], list[Rule]]:
+              ) -> tuple[Genome, list[ops.Edit], list[Rule], str]:
     """The answer when no method feedback was read (the designer's behaviour before it read
     component statistics and trajectories): a fresh genome without a reward of ours or after an
     execution error; the outcome-rates line through ``refine_metrics`` plus one random edit;
-    else one random edit."""
+    else one random edit. The last item names the feedback that was read."""
     rates = {k: float(v) for k, v in _RATE.findall(last_user)}
     low = last_user.lower()
     if g is None:
-        return ops.random_genome(rng), [], [_why("fresh", "no reward of ours in the "
-                                                          "conversation: fresh random reward")]
+        why = "no reward of ours in the conversation: fresh random reward"
+        return ops.random_genome(rng), [], [_why("fresh", why)], "none"
     if not rates and any(w in low for w in _ERROR_WORDS):
-        return ops.random_genome(rng), [], [_why("fresh", "the last reward failed to run: "
-                                                          "fresh random reward")]
+        why = "the last reward failed to run: fresh random reward"
+        return ops.random_genome(rng), [], [_why("fresh", why)], "execution error"
     if {"SR", "CR", "TR"} <= set(rates):
         edits, diag = fb_ops.refine_metrics(g, rates, rng)
         # refine_metrics is nearly deterministic; one random edit makes the samples of a
         # request differ, as a model's samples at temperature > 0 do
         edits += ops.mutate_once(g, rng)
-        return g, edits, [_why("rates", "; ".join(diag) or "outcome rates")]
-    return g, ops.mutate_once(g, rng), [_why("mutate", "no feedback read: one random edit")]
+        return g, edits, [_why("rates", "; ".join(diag) or "outcome rates")], "outcome rates"
+    edits = ops.mutate_once(g, rng)
+    return g, edits, [_why("mutate", "no feedback read: one random edit")], "none"
 
 
 def _why(rule: str, why: str) -> Rule:
@@ -196,9 +197,7 @@ def decide(messages: tuple[tuple[str, str], ...], rng: random.Random
             if emit_components(g) == before:
                 edits += ops.mutate_once(g, rng)
     if not rules:
-        if feedback == "none":
-            feedback = "outcome rates" if _RATE.search(last_user) else "none"
-        g, edits, rules = _fallback(g, last_user, rng)
+        g, edits, rules, feedback = _fallback(g, last_user, rng)
     return g, {"designer": OFFLINE_RD_MODEL, "method": method, "feedback": feedback,
                "read": read, "rules": rules, "edits": [ops.describe(e) for e in edits]}
 
