@@ -99,6 +99,12 @@ stages:
         - sim
         - eval
         - stage2
+        - search
+        - stage1.population
+        - stage3.population
+        - stage3.rounds
+        - stage3.train_steps
+        - stage3.train_seeds
         - llm
       outs:
         - out/stage2/${item}:
@@ -129,6 +135,12 @@ stages:
         - sim
         - eval
         - stage3
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/stage3/${item}:
@@ -224,6 +236,12 @@ stages:
         - eval
         - stage3
         - eureka
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/eureka/${item}:
@@ -254,6 +272,12 @@ stages:
         - eval
         - stage3
         - card
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/card/${item}:
@@ -343,6 +367,8 @@ stages:
     params:
       - preset
       - table_main
+      - final_eval
+      - stage3.train_steps
     outs:
       - out/table_main
     metrics:
@@ -528,6 +554,12 @@ stages:
         - eval
         - stage3
         - card
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/card_trainall/${item}:
@@ -607,6 +639,12 @@ stages:
       - preset
       - settings
       - cost
+      - search
+      - stage1
+      - stage2
+      - stage3
+      - eureka
+      - card
     outs:
       - out/cost
     metrics:

@@ -23,6 +23,10 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
   trajectories: 10        # N_traj (behaviour mix cycled, see evonav.data.behaviours)
   batch_size: 32
 
+search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
+  budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
+  budget_env_steps: 760960000   # env-steps of training = EvoNav's own schedule at this preset: Stage II 8 x 16 x 1 x 320,000 + Stage III 8 x 3 x 3 x 10,000,000 (null = that schedule); gives Eureka 25 samples (16 + 9), CARD 25 iterations
+
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all
   uid_base: 300000        # when run as root: each candidate process runs as uid_base + its worker slot
@@ -88,34 +92,34 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
 
 final_eval:               # final-evaluation protocol (evonav.rl.protocol): the learned rows of the main table
   recipe: stage3          # training recipe group: null entries below take its train_steps / algo / human_num / human_nums / timeout_s
-  train_seeds: [1000, 1001, 1002]   # fresh: disjoint from every search stage's train_seeds (checked)
-  train_steps: null        # K env-steps per training (null = recipe's)
+  train_seeds: [1000, 1001, 1002, 1003, 1004]   # fresh: disjoint from every search stage's train_seeds (checked)
+  train_steps: null        # K env-steps per training = the final budget of every learned row (null = the recipe's K3, the selection budget); a method entry's train_steps departs from it (labelled in the tables)
   algo: null
   human_num: null         # training crowd size (null = recipe's)
   human_nums: [5, 10, 15, 20]   # H evaluated (held-out test manifest)
-  episodes: null          # E test episodes (null = eval.episodes)
+  episodes: 500           # E test episodes per row and H (the paper's E3; null = eval.episodes)
   workers: 2              # parallel trainings
   timeout_s: null
   cache_dir: runs/final_eval   # run cache shared by every final-evaluation stage (outside DVC outs)
-  methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's
-    crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null}
-    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_paper, train_steps: null}
-    evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null}
-    eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null}   # stage final_eureka
-    card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null}         # stage final_card
+  methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's; budget_note: why an entry's train_steps departs from the final budget (generated into its table row label, e.g. "DS-RNN (equal CPU = 100k env-steps)")
+    crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null, budget_note: null}
+    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_paper, train_steps: null, budget_note: null}
+    evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}
+    eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}   # stage final_eureka
+    card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}         # stage final_card
 
 table_main:               # the paper's Table 1 beside ours
   human_num: 20           # H of the main table (the paper's setting: 20 humans)
   paper_values: evonav/report/paper_table1.csv
 
 eureka:                   # Eureka baseline; paper = the published protocol (Eureka: 5 iterations x 16 samples; CARD: 10 iterations, 100 bank rollouts); trained with the stage3 recipe and train_steps
-  iterations: 5           # I (paper: 5; the released config.yaml defaults differ: 1 x 3)
-  samples: 16              # K reward samples per iteration (paper: 16)
+  iterations: 5           # I with search.budget: published (equal: derived from the budget); paper: 5 (the released config.yaml defaults differ: 1 x 3)
+  samples: 16             # K reward samples per iteration, in both budget modes (paper: 16)
   context: iteration      # iteration (previous iteration's best, released code) | global (best so far)
   on_few_valid: fail      # no sample ever trained: fail (refuse, with the reasons) | continue (finish without a winner; final_eureka says so)
 
 card:                     # CARD baseline; same scaling as eureka; trained with the stage3 recipe and train_steps
-  iterations: 10           # paper count unconfirmed; 10 = the released code's reflection_num
+  iterations: 10          # with search.budget: published (equal: derived from the budget); paper count unconfirmed; 10 = the released code's reflection_num
   threshold: 0.8          # TPE pass level
   bank_episodes: 100       # deterministic rollouts per trained policy (trajectory_num)
   skip_training_on_tpe_fail: true   # true = the paper's reading; false = the released code (trains anyway)

@@ -23,6 +23,10 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
   trajectories: 10        # N_traj (behaviour mix cycled, see evonav.data.behaviours)
   batch_size: 32
 
+search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
+  budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
+  budget_env_steps: 5696   # env-steps of training = EvoNav's own schedule at this preset: Stage II 2 x 2 x 1 x 400 + Stage III 2 x 2 x 1 x 1,024 (null = that schedule); gives Eureka 5 samples (2 + 2 + 1), CARD 5 iterations
+
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all
   uid_base: 300000        # when run as root: each candidate process runs as uid_base + its worker slot
@@ -89,33 +93,33 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
 final_eval:               # final-evaluation protocol (evonav.rl.protocol): the learned rows of the main table
   recipe: stage3          # training recipe group: null entries below take its train_steps / algo / human_num / human_nums / timeout_s
   train_seeds: [1000, 1001]   # fresh: disjoint from every search stage's train_seeds (checked)
-  train_steps: null        # K env-steps per training (null = recipe's)
+  train_steps: null        # K env-steps per training = the final budget of every learned row (null = the recipe's K3, the selection budget); a method entry's train_steps departs from it (labelled in the tables)
   algo: null
   human_num: null         # training crowd size (null = recipe's)
   human_nums: [5, 20]   # H evaluated (held-out test manifest)
-  episodes: 2             # E test episodes (null = eval.episodes)
+  episodes: 2             # E test episodes per row and H: smoke = a plumbing check, not the E = 500 of laptop/paper (tables state E)
   workers: 2              # parallel trainings
   timeout_s: null
   cache_dir: runs/final_eval   # run cache shared by every final-evaluation stage (outside DVC outs)
-  methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's
-    crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null}
-    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: null}
-    evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null}
-    eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null}   # stage final_eureka
-    card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null}         # stage final_card
+  methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's; budget_note: why an entry's train_steps departs from the final budget (generated into its table row label, e.g. "DS-RNN (equal CPU = 100k env-steps)")
+    crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null, budget_note: null}
+    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: null, budget_note: null}
+    evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}
+    eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}   # stage final_eureka
+    card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}         # stage final_card
 
 table_main:               # the paper's Table 1 beside ours
   human_num: 20           # H of the main table (the paper's setting: 20 humans)
   paper_values: evonav/report/paper_table1.csv
 
 eureka:                   # Eureka baseline; laptop/smoke = the published protocol x 1/18 in trainings (EvoNav Stage III's own factor: 4 of 72), Eureka 80 -> 4; trained with the stage3 recipe and train_steps
-  iterations: 2           # I (paper: 5; the released config.yaml defaults differ: 1 x 3)
-  samples: 2              # K reward samples per iteration (paper: 16)
+  iterations: 2           # I with search.budget: published (equal: derived from the budget); paper: 5 (the released config.yaml defaults differ: 1 x 3)
+  samples: 2              # K reward samples per iteration, in both budget modes (paper: 16)
   context: iteration      # iteration (previous iteration's best, released code) | global (best so far)
   on_few_valid: fail      # no sample ever trained: fail (refuse, with the reasons) | continue (finish without a winner; final_eureka says so)
 
 card:                     # CARD baseline; 10 x 1/18 iterations floored at 2 (the least that runs TPE); bank = 100 x stage3.eval_episodes factor
-  iterations: 2           # paper preset: 10 (count unconfirmed; the released code declares reflection_num 10)
+  iterations: 2           # with search.budget: published (equal: derived from the budget); paper preset: 10 (count unconfirmed; the released code declares reflection_num 10)
   threshold: 0.8          # TPE pass level
   bank_episodes: 4       # deterministic rollouts per trained policy (trajectory_num)
   skip_training_on_tpe_fail: true   # true = the paper's reading; false = the released code (trains anyway)

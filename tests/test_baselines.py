@@ -291,9 +291,14 @@ def test_paper_preset_pins_the_published_protocols():
     from evonav.stages import card, eureka
 
     p = load_preset("paper")
-    e, c = eureka.config_from_params(p), card.config_from_params(p)
-    assert (e.iterations, e.samples) == (5, 16)
+    # search.budget: published = the published protocols, as the eureka / card groups state them
+    pub = {**p, "search": {**p["search"], "budget": "published"}}
+    e, c = eureka.config_from_params(pub), card.config_from_params(pub)
+    assert (e.iterations, e.samples, e.last_samples, c.iterations) == (5, 16, None, 10)
     assert (c.threshold, c.bank_episodes, c.skip_training_on_tpe_fail) == (0.8, 100, True)
+    # the preset's default, an equal budget: 25 trainings of K3 x 3 seeds each (16 + 9 samples)
+    e, c = eureka.config_from_params(p), card.config_from_params(p)
+    assert (e.iterations, e.samples, e.last_samples, c.iterations) == (2, 16, 9, 25)
 
 
 def test_training_success_reads_tenths_not_curve_rows():

@@ -90,7 +90,7 @@ def test_schema_and_every_number_names_its_file(root):
     methods = set(long["method"])
     assert {"EvoNav", "Eureka", "CARD", "CARD (train anyway)", "CrowdNav++"} <= methods
     assert set(long[long["method"] == "EvoNav"]["part"]) == {"Stage I", "Stage II", "Stage III",
-                                                              "search", "final evaluation"}
+                                                              "search", "final evaluation", "budget"}
 
 
 def test_numbers_are_the_recorded_ones(root):

@@ -9,7 +9,9 @@ Input: the protocol's tidy rows (:func:`evonav.rl.protocol.run_protocol`: one ro
 setting x H x training seed, with ``run_key``) plus a ``row`` column naming the ablation row. Our
 cells are the mean and sample std over training seeds at one H (``ablation.human_num``), in
 percent like the paper; each cell lists the run keys it was computed from. A row without runs
-shows as missing with its reason, never as zero. Pure functions on DataFrames; the stage is
+shows as missing with its reason, never as zero. A row trained at another budget than the final
+one (``final_eval.train_steps``) carries it in its ``row_label`` (:mod:`evonav.report.budget_labels`).
+Pure functions on DataFrames; the stage is
 :mod:`evonav.stages.ablation`.
 """
 
@@ -22,6 +24,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from evonav.report.budget_labels import budget_line, row_label
 from evonav.report.figures import markdown_table, mean_std, save_figure
 
 #: Ablation rows in the paper's order: key -> label (the labels of Table 2).
@@ -30,9 +33,9 @@ ROWS: dict[str, str] = {"crowdnav": "CrowdNav++", "stage1": "EvoNav (Stage I)",
 METRICS = ("SR", "CR", "TR")
 PAPER_VALUES = Path(__file__).with_name("paper_ablation.csv")
 #: Columns of the long table (``ablation.csv``).
-LONG_COLUMNS = ("setting", "row", "label", "metric", "ours", "ours_std", "n_seeds", "n_failed",
-                "H", "paper", "paper_std", "status", "reason", "reward_digest", "run_keys",
-                "source")
+LONG_COLUMNS = ("setting", "row", "label", "row_label", "metric", "ours", "ours_std", "n_seeds",
+                "n_failed", "H", "train_steps", "episodes", "paper", "paper_std", "status",
+                "reason", "reward_digest", "run_keys", "source")
 
 
 def load_paper_values(path: str | Path = PAPER_VALUES) -> pd.DataFrame:
@@ -42,11 +45,13 @@ def load_paper_values(path: str | Path = PAPER_VALUES) -> pd.DataFrame:
 
 def build_long(tidy: pd.DataFrame, paper: pd.DataFrame, human_num: int, settings: list[str],
                rows: list[str], missing: Mapping[tuple[str, str], str] | None = None,
-               source: str = "tidy.csv") -> pd.DataFrame:
+               source: str = "tidy.csv", final_steps: int | None = None) -> pd.DataFrame:
     """One row per setting x ablation row x metric (:data:`LONG_COLUMNS`), ours beside the paper's.
 
     ``tidy`` must have the protocol's columns plus ``row``; ``missing`` maps (setting, row) to
-    the reason a row has no runs (e.g. a search stage's output is absent)."""
+    the reason a row has no runs (e.g. a search stage's output is absent); ``final_steps``: the
+    stated final budget (env-steps per training; a row trained otherwise says so in
+    ``row_label``; None = no labels)."""
     missing = dict(missing or {})
     pv = {(r["setting"], r["row"]): r for _, r in paper.iterrows()}
     out = []
@@ -60,11 +65,16 @@ def build_long(tidy: pd.DataFrame, paper: pd.DataFrame, human_num: int, settings
             if not len(g):
                 reason = missing.get((setting, key)) or (
                     f"no run at H={human_num}" if len(tidy) else "no runs")
+            steps = sorted({int(x) for x in g["train_steps"].dropna()}) if "train_steps" in g else []
+            eps = sorted({int(x) for x in g["episodes"].dropna()}) if "episodes" in g else []
+            shown = row_label(label, steps, final_steps)
             for m in METRICS:
                 v = g[m].to_numpy(dtype=float) * 100.0 if len(g) else np.array([])
                 fin = v[np.isfinite(v)]
                 out.append({
-                    "setting": setting, "row": key, "label": label, "metric": m,
+                    "setting": setting, "row": key, "label": label, "row_label": shown,
+                    "metric": m, "train_steps": ";".join(map(str, steps)),
+                    "episodes": ";".join(map(str, eps)),
                     "ours": float(fin.mean()) if fin.size else math.nan,
                     "ours_std": float(fin.std(ddof=1)) if fin.size > 1 else math.nan,
                     "n_seeds": int(g["train_seed"].nunique()) if len(g) else 0,
@@ -84,7 +94,8 @@ def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     """Display table: one row per setting x ablation row; each metric ``ours ± std (paper p)``."""
     out = []
     for (setting, label), g in long.groupby(["setting", "label"], sort=False):
-        row: dict[str, Any] = {"setting": setting, "method": label}
+        shown = g["row_label"].iloc[0] if "row_label" in g else label
+        row: dict[str, Any] = {"setting": setting, "method": shown}
         for _, r in g.iterrows():
             ours = "missing" if r["status"] == "missing" else mean_std(r["ours"], r["ours_std"])
             row[r["metric"]] = f"{ours} ({mean_std(r['paper'], r['paper_std'])})"
@@ -95,10 +106,12 @@ def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def to_markdown(wide: pd.DataFrame, human_num: int) -> str:
+def to_markdown(wide: pd.DataFrame, human_num: int, budget: str = "") -> str:
+    """The display table with its head; ``budget``: the budget sentence (:func:`budget_text`)."""
     head = (f"Stage ablation at H = {human_num}: ours (mean ± std over fresh training seeds, "
             f"held-out test manifest; SR CR TR in %) and, in brackets, the paper's Table 2 "
-            f"(tab:ablation; the paper gives it for one setting, placed beside w/ random).\n\n")
+            f"(tab:ablation; the paper gives it for one setting, placed beside w/ random)."
+            + (f" {budget}" if budget else "") + "\n\n")
     return head + markdown_table(wide) + "\n"
 
 
@@ -114,13 +127,20 @@ def to_latex(long: pd.DataFrame, human_num: int) -> str:
             ours = ["--" if r.loc[m, "status"] == "missing" else
                     mean_std(r.loc[m, "ours"], r.loc[m, "ours_std"], pm=r"$\pm$") for m in METRICS]
             paper = [mean_std(r.loc[m, "paper"], r.loc[m, "paper_std"], pm=r"$\pm$") for m in METRICS]
-            lines.append(f"{label} & " + " & ".join(ours) + r" \\")
+            shown = str(r["row_label"].iloc[0]) if "row_label" in r else label
+            lines.append(f"{shown} & " + " & ".join(ours) + r" \\")
             lines.append(r"\textcolor{gray}{paper} & " + " & ".join(
                 rf"\textcolor{{gray}}{{{p}}}" for p in paper) + r" \\")
         lines.append(r"\midrule")
     lines[-1] = r"\bottomrule"
     lines.append(r"\end{tabular}")
     return "\n".join(lines) + "\n"
+
+
+def budget_text(long: pd.DataFrame, final_steps: int | None) -> str:
+    """The budget sentence of the table's head (final budget, E of the rows)."""
+    eps = [int(e) for v in long["episodes"].dropna().astype(str) for e in v.split(";") if e]
+    return budget_line(final_steps, eps)
 
 
 def plot_bars(long: pd.DataFrame, path: str | Path) -> Path:

@@ -20,7 +20,10 @@ Per method x part x setting (:data:`SOURCES`):
   compares the methods' compute.
 
 Savings (the paper's "Savings" row): ``100 * (1 - EvoNav / CARD)`` of the searches' GPU-hours and
-totals, for CARD in both skip settings, plus the same of CPU-hours and CPU-priced totals.
+totals, for CARD in both skip settings, plus the same of CPU-hours and CPU-priced totals, measured,
+labelled (column ``budget``) with the search budget the runs were made under. The search budget
+itself (what each method may train and spent) and the savings by schedule under both budget
+readings (equal, published) are :mod:`evonav.report.cost_budget`'s rows.
 A missing input shows as ``status = missing`` with the reason, never as zero.
 """
 
@@ -33,6 +36,8 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import pandas as pd
+
+from evonav.report import cost_budget as cb
 
 PAPER_VALUES = Path(__file__).with_name("paper_cost.csv")
 #: Prices derived from tab:cost_simple: $18.00 / 36 GPU-h = $4.60 / 9.2 GPU-h = $0.50 per GPU-hour;
@@ -62,9 +67,9 @@ UNITS = {"trainings": "count", "failed_trainings": "count", "env_steps": "steps"
          "gpu_h": "h", "stage_cpu_h": "h", "llm_calls": "count", "prompt_tokens": "tokens",
          "completion_tokens": "tokens", "tokens": "tokens", **{m: "USD" for m in MONEY},
          "gpu_savings": "percent", "total_savings": "percent", "cpu_savings": "percent",
-         "total_cpu_priced_savings": "percent"}
+         "total_cpu_priced_savings": "percent", **cb.UNITS}
 LONG_COLUMNS = ("setting", "method", "part", "quantity", "value", "unit", "status", "source",
-                "paper", "paper_unit")
+                "budget", "paper", "paper_unit")
 #: (savings row name, CARD method it compares EvoNav's search with).
 SAVINGS = (("EvoNav vs CARD", "CARD"), ("EvoNav vs CARD (train anyway)", "CARD (train anyway)"))
 SAVED = (("gpu_savings", "gpu_h"), ("total_savings", "total_usd"), ("cpu_savings", "cpu_h"),
@@ -93,7 +98,7 @@ def _row(setting: str, method: str, part: str, q: str, value: Any, source: str,
          status: str = "ok") -> dict[str, Any]:
     v = float(value) if value is not None and status == "ok" else math.nan
     return {"setting": setting, "method": method, "part": part, "quantity": q, "value": v,
-            "unit": UNITS[q], "status": status, "source": source}
+            "unit": UNITS[q], "status": status, "source": source, "budget": ""}
 
 
 def _missing(setting: str, method: str, part: str, reason: str) -> list[dict[str, Any]]:
@@ -263,8 +268,11 @@ def load_paper_values(path: str | Path = PAPER_VALUES) -> pd.DataFrame:
 
 
 def build_long(root: str | Path, settings: Iterable[str], prices: Prices,
-               paper: pd.DataFrame | None = None) -> pd.DataFrame:
-    """The long cost table (:data:`LONG_COLUMNS`) of every method part in every setting."""
+               paper: pd.DataFrame | None = None,
+               params: Mapping[str, Any] | None = None) -> pd.DataFrame:
+    """The long cost table (:data:`LONG_COLUMNS`) of every method part in every setting, with
+    the search budget's rows (:mod:`evonav.report.cost_budget`; ``params`` give the schedules
+    a run did not record and the savings by schedule)."""
     root = Path(root)
     rows: list[dict[str, Any]] = []
     for s in settings:
@@ -273,7 +281,19 @@ def build_long(root: str | Path, settings: Iterable[str], prices: Prices,
             part_rows += measure_part(root, method, part, kind, folder, s)
         part_rows += _sum_parts(part_rows, s, "EvoNav", EVONAV_SEARCH, "search")
         part_rows = add_money(part_rows, prices)
-        rows += part_rows + savings(part_rows, s)
+        brows, labels = cb.budget_rows(root, s, part_rows, params, _row)
+        for r in part_rows:  # the budget each search part was run under
+            if r["part"] != "final evaluation":
+                r["budget"] = labels.get(r["method"], "")
+        sv = savings(part_rows, s)
+        for r in sv:
+            r["budget"] = "measured, " + cb.measured_label(labels)
+        for r in brows:
+            r["budget"] = labels.get(r["method"], "")
+        sched = cb.schedule_savings(part_rows, s, params, _row)
+        for r in sched:
+            r["budget"] = r["part"]
+        rows += part_rows + sv + brows + sched
     long = pd.DataFrame(rows)
     paper = load_paper_values() if paper is None else paper
     pv = {(r["method"], r["part"], r["quantity"]): r for _, r in paper.iterrows()}
@@ -284,112 +304,19 @@ def build_long(root: str | Path, settings: Iterable[str], prices: Prices,
     return long[list(LONG_COLUMNS)]
 
 
-#: Columns of the display table: (quantity, header, format).
-DISPLAY = (("trainings", "trainings", "{:.0f}"), ("env_steps", "env-steps", "{:,.0f}"),
-           ("cpu_h", "CPU-h", "{:.4g}"), ("gpu_h", "GPU-h", "{:.4g}"),
-           ("llm_calls", "LLM calls", "{:.0f}"), ("tokens", "tokens", "{:,.0f}"),
-           ("gpu_usd", "GPU $", "{:.2f}"), ("llm_usd", "LLM $", "{:.4f}"),
-           ("total_usd", "total $ (GPU+LLM)", "{:.2f}"),
-           ("total_cpu_priced_usd", "total $ (CPU+LLM)", "{:.4f}"))
-
-
-def _cell(r: pd.Series, fmt: str) -> str:
-    ours = "missing" if r["status"] != "ok" else fmt.format(r["value"])
-    if isinstance(r.get("paper"), float) and math.isfinite(r["paper"]):
-        return f"{ours} (paper {r['paper']:g})"
-    return ours
-
-
-def wide_text(long: pd.DataFrame) -> pd.DataFrame:
-    """One row per setting x method x part (not savings), the :data:`DISPLAY` columns, the
-    paper's value in brackets where it has one."""
-    out = []
-    parts = long[long["part"] != "savings"]
-    methods = list(dict.fromkeys(m for m, *_ in SOURCES))
-    order = ("Stage I", "Stage II", "Stage III", "search", "final evaluation")
-    parts = parts.assign(_m=parts["method"].map(methods.index), _p=parts["part"].map(order.index))
-    parts = parts.sort_values(["_m", "_p"], kind="stable")
-    for (s, m, p), g in parts.groupby(["setting", "method", "part"], sort=False):
-        by = {r["quantity"]: r for _, r in g.iterrows()}
-        out.append({"setting": s, "method": m, "part": p,
-                    **{h: _cell(by[q], f) for q, h, f in DISPLAY if q in by}})
-    return pd.DataFrame(out)
-
-
-def savings_text(long: pd.DataFrame) -> pd.DataFrame:
-    sv = long[long["part"] == "savings"]
-    return pd.DataFrame([{"setting": r["setting"], "comparison": r["method"],
-                          "quantity": r["quantity"],
-                          "ours %": "missing" if r["status"] != "ok" else f"{r['value']:.1f}",
-                          "paper %": "" if not math.isfinite(r["paper"]) else f"{r['paper']:g}",
-                          "how": r["source"]} for _, r in sv.iterrows()])
-
-
-def to_markdown(long: pd.DataFrame, prices: Prices, preset: str) -> str:
-    lines = [f"# Cost per method (preset {preset})", "",
-             f"Prices (cost.prices): GPU {prices.gpu_per_hour} $/h, CPU {prices.cpu_per_hour} $/h, "
-             f"tokens {prices.prompt_per_1m} (prompt) / {prices.completion_per_1m} (completion) $/1M. "
-             "GPU and token prices are derived from the paper's cost table (tab:cost_simple); the CPU "
-             "price is ours. Paper values in brackets. Every number's source file is in cost.csv.", ""]
-    wide = wide_text(long)
-    for s, g in wide.groupby("setting", sort=False):
-        lines += [f"## {s}", "", g.drop(columns="setting").to_markdown(index=False), ""]
-    lines += ["## Savings (EvoNav search vs CARD search)", "",
-              savings_text(long).to_markdown(index=False), ""]
-    return "\n".join(lines)
-
-
-def _tex(v: str) -> str:
-    return v.replace("$", "\\$").replace("%", "\\%").replace("_", "\\_").replace("&", "\\&")
-
-
-def to_latex(long: pd.DataFrame) -> str:
-    wide = wide_text(long)
-    cols = [h for _, h, _ in DISPLAY if h in wide]
-    out = ["\\begin{tabular}{lll" + "r" * len(cols) + "}", "\\toprule",
-           " & ".join(["Setting", "Method", "Part"] + [_tex(c) for c in cols]) + " \\\\",
-           "\\midrule"]
-    for _, r in wide.iterrows():
-        out.append(" & ".join(_tex(str(r[c])) for c in ["setting", "method", "part"] + cols)
-                   + " \\\\")
-    out += ["\\bottomrule", "\\end{tabular}", ""]
-    return "\n".join(out)
-
-
-def plot(long: pd.DataFrame, path: str | Path) -> Path:
-    """CPU-hours and GPU-hours of each method part (one panel per setting); PNG + PDF."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from evonav.report.figures import _save
-
-    settings = list(dict.fromkeys(long["setting"]))
-    fig, axes = plt.subplots(1, len(settings), figsize=(6 * len(settings), 3.6), squeeze=False)
-    for ax, s in zip(axes[0], settings):
-        d = long[(long["setting"] == s) & long["quantity"].isin(["cpu_h", "gpu_h"])
-                 & (long["part"] != "savings")
-                 & ~((long["method"] == "EvoNav") & (long["part"] == "search"))]
-        d = d.assign(name=d["method"] + " / " + d["part"])
-        w = d.pivot_table(index="name", columns="quantity", values="value", sort=False)
-        w.plot.barh(ax=ax)
-        ax.set_xlabel("hours (missing parts absent)")
-        ax.set_title(f"compute per method part ({s})", fontsize=9)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
 def headline(long: pd.DataFrame) -> dict[str, Any]:
     """Metrics for ``dvc metrics show``: search CPU/GPU-hours and totals of EvoNav and CARD,
-    and the savings, per setting (NaN -> None)."""
+    the savings (measured and by schedule), the budget and each method's spent fraction of it,
+    per setting (NaN -> None)."""
     out: dict[str, Any] = {}
     keep = long[((long["part"] == "search") & long["method"].isin(["EvoNav", "CARD", "CARD (train anyway)", "Eureka"])
                  & long["quantity"].isin(["cpu_h", "gpu_h", "tokens", "total_usd", "total_cpu_priced_usd"]))
-                | (long["part"] == "savings")]
+                | (long["part"] == "savings")
+                | ((long["part"] == "budget") & long["quantity"].isin(["budget_env_steps", "spent_fraction"]))
+                | long["part"].isin(list(cb.SCHEDULE_PARTS.values()))]
+    short = {"budget": ".budget", **{v: f".schedule_{k}" for k, v in cb.SCHEDULE_PARTS.items()}}
     for _, r in keep.iterrows():
-        key = f"{r['setting']}.{r['method'].replace(' ', '_')}.{r['quantity']}"
+        key = f"{r['setting']}.{r['method'].replace(' ', '_')}{short.get(r['part'], '')}.{r['quantity']}"
         out[key] = None if not math.isfinite(r["value"]) else round(float(r["value"]), 6)
     out["missing"] = sorted({f"{r['setting']}:{r['method']}/{r['part']}"
                              for _, r in long.iterrows() if r["status"] != "ok"

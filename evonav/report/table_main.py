@@ -8,6 +8,11 @@ Our cells come only from recorded runs:
   ``tidy.csv`` of a final-evaluation stage (:data:`TIDY_GLOBS`), summarised over training seeds
   with :func:`evonav.rl.protocol.summarize_protocol` (mean, sample std, 95 % t-interval).
 
+Every learned row states its training budget: a row whose recorded ``train_steps`` differ from
+the final budget (``final_eval.train_steps``) carries them in its label (``row_label``, built by
+:mod:`evonav.report.budget_labels` from the runs and the config, e.g. ``DS-RNN (equal CPU = 100k
+env-steps)``); the head states the final budget and E.
+
 The paper's values are read from ``paper_table1.csv`` (it cites the table). A method or setting
 without rows shows as missing (empty cells, ``status = missing``), never as zeros. Units follow the
 paper: SR CR TR and ITR in percent, NT in s, PL and SD in m.
@@ -23,6 +28,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from evonav.report.budget_labels import budget_line, row_label
 from evonav.report.figures import markdown_table, mean_std, save_figure
 
 METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
@@ -38,8 +44,9 @@ TIDY_GLOBS = ("out/baselines_learned/tidy.csv", "out/final_*/tidy.csv", "out/fin
 CLASSICAL_SUMMARY = "out/baselines_classical/summary.csv"
 PAPER_VALUES = Path(__file__).with_name("paper_table1.csv")
 #: Columns of the long table.
-LONG_COLUMNS = ("setting", "method", "metric", "ours", "ours_std", "ours_lo", "ours_hi",
-                "n_seeds", "H", "paper", "paper_std", "status", "source")
+LONG_COLUMNS = ("setting", "method", "row_label", "metric", "ours", "ours_std", "ours_lo",
+                "ours_hi", "n_seeds", "H", "train_steps", "episodes", "paper", "paper_std",
+                "status", "source")
 
 
 def load_paper_values(path: str | Path = PAPER_VALUES) -> pd.DataFrame:
@@ -77,9 +84,15 @@ def _f(v: Any) -> float:
     return f
 
 
+def _ints(g: pd.DataFrame, col: str) -> set[int]:
+    return {int(v) for v in g[col].dropna()} if col in g else set()
+
+
 def ours_cells(tidy: pd.DataFrame, classical: pd.DataFrame | None, human_num: int,
                classical_source: str = CLASSICAL_SUMMARY) -> dict[tuple[str, str], dict[str, Any]]:
-    """``{(setting, row label): {metric: (mean, std, lo, hi), n_seeds, H, source}}`` at H."""
+    """``{(setting, row label): {metric: (mean, std, lo, hi), n_seeds, H, train_steps,
+    episodes, source}}`` at H; ``train_steps`` / ``episodes``: the sets recorded in the runs
+    (env-steps per training, test episodes; empty for the classical rows, which train nothing)."""
     from evonav.rl.protocol import summarize_protocol
 
     cells: dict[tuple[str, str], dict[str, Any]] = {}
@@ -90,7 +103,8 @@ def ours_cells(tidy: pd.DataFrame, classical: pd.DataFrame | None, human_num: in
                 continue
             cells[(str(r["setting"]), label)] = {
                 **{m: (_f(r[m]) * _scale(m), math.nan, math.nan, math.nan) for m in METRICS},
-                "n_seeds": 0, "H": human_num,
+                "n_seeds": 0, "H": human_num, "train_steps": set(),
+                "episodes": {int(r["episodes"])} if "episodes" in r and r["episodes"] == r["episodes"] else set(),
                 "source": f"{classical_source} (policy={r['policy']}, {int(r['episodes'])} episodes)"}
     if len(tidy):
         t = tidy[tidy["H"] == human_num]
@@ -101,22 +115,34 @@ def ours_cells(tidy: pd.DataFrame, classical: pd.DataFrame | None, human_num: in
                 **{m: tuple(_f(s[f"{m}{k}"]) * _scale(m) for k in ("", "_std", "_lo", "_hi"))
                    for m in METRICS},
                 "n_seeds": int(s["n_seeds"]), "H": human_num,
+                "train_steps": _ints(g, "train_steps"), "episodes": _ints(g, "episodes"),
                 "source": "; ".join(files) + " runs " + ",".join(sorted(set(g["run_key"].astype(str))))}
     return cells
 
 
 def build_long(cells: Mapping[tuple[str, str], Mapping[str, Any]], paper: pd.DataFrame,
-               human_num: int) -> pd.DataFrame:
-    """One row per setting x method x metric, ours beside the paper's (:data:`LONG_COLUMNS`)."""
+               human_num: int, final_steps: int | None = None,
+               notes: Mapping[str, str] | None = None) -> pd.DataFrame:
+    """One row per setting x method x metric, ours beside the paper's (:data:`LONG_COLUMNS`).
+
+    ``final_steps``: the stated final budget (env-steps per training; None = not stated, no
+    budget labels); ``notes``: ``{row: budget_note}`` (:func:`~evonav.report.budget_labels.
+    budget_notes`). ``row_label`` is the method with its budget where the runs' differs."""
+    notes = dict(notes or {})
     rows = []
     pv = {(r["setting"], r["method"]): r for _, r in paper.iterrows()}
     for setting in SETTINGS:
         for label in ROWS:
             c = cells.get((setting, label))
             p = pv.get((setting, label))
+            steps = sorted((c or {}).get("train_steps") or ())
+            eps = sorted((c or {}).get("episodes") or ())
+            shown = row_label(label, steps, final_steps, notes.get(label))
             for m in METRICS:
                 mean, sd, lo, hi = c[m] if c else (math.nan,) * 4
-                rows.append({"setting": setting, "method": label, "metric": m,
+                rows.append({"setting": setting, "method": label, "row_label": shown,
+                             "metric": m, "train_steps": ";".join(map(str, steps)),
+                             "episodes": ";".join(map(str, eps)),
                              "ours": mean, "ours_std": sd, "ours_lo": lo, "ours_hi": hi,
                              "n_seeds": c["n_seeds"] if c else np.nan, "H": human_num,
                              "paper": _f(p[m]) if p is not None else math.nan,
@@ -129,10 +155,12 @@ def build_long(cells: Mapping[tuple[str, str], Mapping[str, Any]], paper: pd.Dat
 
 
 def wide_text(long: pd.DataFrame) -> pd.DataFrame:
-    """Display table: one row per setting x method, each metric ``ours ± std (paper p)``."""
+    """Display table: one row per setting x method (its ``row_label``: the budget where it
+    departs from the final one), each metric ``ours ± std (paper p)``."""
     out = []
     for (setting, method), g in long.groupby(["setting", "method"], sort=False):
-        row = {"setting": SETTING_TITLES.get(setting, setting), "method": method}
+        shown = g["row_label"].iloc[0] if "row_label" in g else method
+        row = {"setting": SETTING_TITLES.get(setting, setting), "method": shown}
         for _, r in g.iterrows():
             d = 2
             ours = "missing" if r["status"] == "missing" else mean_std(r["ours"], r["ours_std"], d)
@@ -145,10 +173,12 @@ def wide_text(long: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def to_markdown(wide: pd.DataFrame, human_num: int) -> str:
+def to_markdown(wide: pd.DataFrame, human_num: int, budget: str = "") -> str:
+    """The display table with its head; ``budget``: the budget sentence
+    (:func:`~evonav.report.budget_labels.budget_line`)."""
     head = (f"Main table at H = {human_num}: ours (mean ± std over training seeds; SF/ORCA one "
             f"deterministic evaluation) and, in brackets, the paper's Table 1. SR CR TR ITR in %, "
-            f"NT in s, PL SD in m.\n\n")
+            f"NT in s, PL SD in m." + (f" {budget}" if budget else "") + "\n\n")
     return head + markdown_table(wide) + "\n"
 
 
@@ -162,12 +192,13 @@ def to_latex(long: pd.DataFrame, human_num: int) -> str:
         lines.append(rf"\multicolumn{{9}}{{l}}{{\textit{{{SETTING_TITLES[setting]}}} (H = {human_num})}} \\")
         for method in ROWS:
             r = g[g["method"] == method].set_index("metric")
+            shown = str(r["row_label"].iloc[0]) if "row_label" in r else method
             ours = ["--" if r.loc[m, "status"] == "missing" else
                     mean_std(r.loc[m, "ours"], r.loc[m, "ours_std"], 2).replace("±", r"$\pm$")
                     for m in METRICS]
             paper = [mean_std(r.loc[m, "paper"], r.loc[m, "paper_std"], 2).replace("±", r"$\pm$")
                      for m in METRICS]
-            lines.append(f"& {method} & " + " & ".join(ours) + r" \\")
+            lines.append(f"& {shown} & " + " & ".join(ours) + r" \\")
             lines.append(r"& \textcolor{gray}{paper} & " + " & ".join(
                 rf"\textcolor{{gray}}{{{p}}}" for p in paper) + r" \\")
         lines.append(r"\midrule")
@@ -231,6 +262,12 @@ def plot_bars(per_h: pd.DataFrame, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
+def stated_budget_line(long: pd.DataFrame, final_steps: int | None) -> str:
+    """The budget sentence of the table's head from the final budget and the E of the rows."""
+    eps = [int(e) for v in long["episodes"].dropna().astype(str) for e in v.split(";") if e]
+    return budget_line(final_steps, eps)
+
+
 def headline(long: pd.DataFrame) -> dict[str, Any]:
     """Flat ``<method>.<setting>.<metric>`` (ours, paper units) for ``dvc metrics show``; missing
     cells are left out."""
@@ -245,4 +282,4 @@ def headline(long: pd.DataFrame) -> dict[str, Any]:
 
 __all__ = ["ROWS", "METRICS", "TIDY_GLOBS", "load_paper_values", "find_tidy", "load_tidy",
            "ours_cells", "build_long", "wide_text", "to_markdown", "to_latex", "per_h_summary",
-           "plot_bars", "headline"]
+           "plot_bars", "stated_budget_line", "headline"]

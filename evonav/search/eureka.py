@@ -38,17 +38,35 @@ from evonav.search import reward_design as rd
 @dataclass(frozen=True)
 class EurekaConfig:
     """iterations: I; samples: K per iteration (paper: I = 5, K = 16); context: "iteration"
-    (previous iteration's best) or "global" (best so far)."""
+    (previous iteration's best) or "global" (best so far); last_samples: what the last iteration
+    asks for when fewer than K (an equal search budget's remainder,
+    :func:`evonav.search.budget.eureka_schedule`; None = K)."""
 
     iterations: int = 5
     samples: int = 16
     context: str = "iteration"
+    last_samples: int | None = None
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.samples < 1:
             raise ValueError("eureka.iterations and eureka.samples must be >= 1")
         if self.context not in ("iteration", "global"):
             raise ValueError(f"eureka.context must be 'iteration' or 'global', got {self.context!r}")
+        if self.last_samples is not None and not 1 <= self.last_samples <= self.samples:
+            raise ValueError(f"eureka last_samples must be in [1, samples = {self.samples}], "
+                             f"got {self.last_samples}")
+
+    def samples_in(self, i: int) -> int:
+        """Samples asked for in iteration ``i`` (0-based)."""
+        last = i == self.iterations - 1 and self.last_samples is not None
+        return int(self.last_samples) if last else self.samples
+
+    def fingerprint(self) -> dict[str, Any]:
+        """The loop settings (``last_samples`` absent when unset: as before the option)."""
+        d = asdict(self)
+        if self.last_samples is None:
+            d.pop("last_samples")
+        return d
 
 
 def task_messages(system: str = "", task: str = "") -> list[tuple[str, str]]:
@@ -80,7 +98,7 @@ class EurekaSearch:
         self.costs: list[dict[str, Any]] = []
 
     def fingerprint(self) -> dict[str, Any]:
-        return {"eureka": asdict(self.cfg), "training": self.tcfg.fingerprint(),
+        return {"eureka": self.cfg.fingerprint(), "training": self.tcfg.fingerprint(),
                 "model": self.chat.model}
 
     # ------------------------------------------------------------------ one iteration
@@ -97,7 +115,7 @@ class EurekaSearch:
 
     def _iteration(self, i: int, context: dict[str, Any] | None) -> dict[str, Any]:
         msgs = self.messages(context)
-        comps = self.chat.ask(msgs, self.cfg.samples, key=("eureka", self.tcfg.seed, self.tcfg.setting, i),
+        comps = self.chat.ask(msgs, self.cfg.samples_in(i), key=("eureka", self.tcfg.seed, self.tcfg.setting, i),
                               tags={"stage": self.tcfg.stage, "generation": i,
                                     "operation": "sample", "setting": self.tcfg.setting})
         samples = []

@@ -20,6 +20,7 @@ from evonav.llm.conversation import make_chat
 from evonav.runrecord import start_run, write_json
 from evonav.search import reward_design as rd
 from evonav.search import no_winner
+from evonav.search.budget import Schedule
 from evonav.stages._common import fingerprint, prepare_persistent_folder
 from evonav.stages._errors import NoValidRewardError
 
@@ -36,24 +37,32 @@ def default_setting(params: dict[str, Any], stage: str) -> str:
     return str(s[0])
 
 
-def _result_params(params: dict[str, Any], stage: str, setting: str) -> dict[str, Any]:
+def _result_params(params: dict[str, Any], stage: str, setting: str,
+                   loop: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The params that decide results: less :data:`NEUTRAL`, with the loop keys the search
+    budget sets (``loop``) in the method's group, so a folder made under another budget is not
+    resumed (``published`` sets none: fingerprints as before the budget existed)."""
     p = copy.deepcopy(params)
     for g in (stage, "stage3"):
         for k in NEUTRAL:
             (p.get(g) or {}).pop(k, None)
+    p[stage] = {**(p.get(stage) or {}), **(loop or {})}
     p["_setting"] = setting
     return p
 
 
 def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, setting: str | None,
                  make_search: Callable[[dict[str, Any], rd.TrainingConfig, Any, Path, Any], Any],
-                 summarise: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
-    """Run (or resume) one baseline for one setting and write the outputs listed above."""
+                 summarise: Callable[[Any], dict[str, Any]],
+                 schedule: Schedule | None = None) -> dict[str, Any]:
+    """Run (or resume) one baseline for one setting and write the outputs listed above;
+    ``schedule``: what the search budget lets it train (recorded in ``metrics.json`` under
+    ``budget``, its loop keys in the fingerprint)."""
     setting = setting or default_setting(params, stage)
     on_few = no_winner.check_on_few_valid(params[stage].get("on_few_valid"), stage)
     outdir = Path(outdir)
     with start_run(outdir, stage=stage, params=params) as r:
-        fp = fingerprint(_result_params(params, stage, setting),
+        fp = fingerprint(_result_params(params, stage, setting, schedule.loop if schedule else None),
                          (stage, "stage3", "llm", "seed", "sim", "eval", "_setting"))
         prepare_persistent_folder(outdir, fp, r.log)
         tcfg = rd.training_config(params, stage, setting)
@@ -83,6 +92,7 @@ def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, sett
             "train_cpu_s": float(costs["cpu_s"].sum()) if len(costs) else 0.0,
             "train_gpu_s": float(gpu["wall_s"].sum()) if len(gpu) else 0.0,
             "llm_usage": chat.ledger.totals(), "training": asdict(tcfg),
+            "budget": schedule.to_dict() if schedule else None,
         }
         metrics.update(summarise(search))
         refusal = None

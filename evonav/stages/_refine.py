@@ -17,8 +17,8 @@ from evonav.stages._common import fingerprint, load_ranked_population, prepare_p
 
 def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
                      config: RefineConfig, input_path: Path, population: int | None,
-                     after: Callable[[RefineSearch, list, Any, Any], dict] | None = None
-                     ) -> dict[str, Any]:
+                     after: Callable[[RefineSearch, list, Any, Any], dict] | None = None,
+                     budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run a refinement stage on the ranked candidates in ``input_path`` and write its outputs:
     ``history.csv`` (metrics per round and candidate), ``population.json`` (the stage's ranking
     with code and metrics), ``costs.csv`` (env-steps, wall and CPU seconds per training),
@@ -58,7 +58,7 @@ def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
             "train_gpu_s": float(costs["gpu_s"].sum()) if len(costs) and "gpu_s" in costs else 0.0,
             "llm_usage": usage, "proposer": getattr(proposer, "name", "?"),
             "offline_library": getattr(proposer, "library", None),
-            "ranking_fallback": bool(ranking.fallback),
+            "ranking_fallback": bool(ranking.fallback), "budget": budget,
         }
         if after is not None:
             metrics.update(after(search, final, ranking, r))

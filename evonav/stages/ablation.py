@@ -25,6 +25,7 @@ from typing import Any
 import pandas as pd
 
 from evonav.report import ablation as ab
+from evonav.report.budget_labels import stated_final_budget
 from evonav.rl.protocol import (
     Method, config_from_params, methods_from_params, run_protocol, summarize_protocol,
 )
@@ -152,13 +153,15 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
             summarize_protocol(tidy).to_csv(outdir / "summary.csv", index=False)
         long = ab.build_long(tidy, ab.load_paper_values(paper_path), human_num, [setting], rows,
                              {(setting, k): v for k, v in missing.items()},
-                             source=str(outdir / "tidy.csv"))
+                             source=str(outdir / "tidy.csv"),
+                             final_steps=stated_final_budget(params))
         files = {"csv": outdir / "ablation.csv", "md": outdir / "ablation.md",
                  "tex": outdir / "ablation.tex", "figure": outdir / "ablation.png",
                  "metrics": outdir / "metrics.json"}
         long.to_csv(files["csv"], index=False)
         wide = ab.wide_text(long)
-        files["md"].write_text(ab.to_markdown(wide, human_num))
+        files["md"].write_text(ab.to_markdown(
+            wide, human_num, ab.budget_text(long, stated_final_budget(params))))
         files["tex"].write_text(ab.to_latex(long, human_num))
         ab.plot_bars(long, files["figure"])
         write_json(outdir / "rewards.json", prov)

@@ -1,12 +1,14 @@
 """Stage ``card``: the CARD baseline for one simulator setting (params ``card``, the ``stage3``
-training recipe, ``sim``, ``eval``, ``llm``, ``seed``). Persistent output: a killed run resumes.
-See :mod:`evonav.search.card` and :mod:`evonav.stages._baseline`."""
+training recipe, ``search`` (the budget), ``sim``, ``eval``, ``llm``, ``seed``). Persistent
+output: a killed run resumes. See :mod:`evonav.search.card`, :mod:`evonav.search.budget` (how
+the iterations follow from the budget) and :mod:`evonav.stages._baseline`."""
 
 from __future__ import annotations
 
 import os
 from typing import Any
 
+from evonav.search.budget import Schedule, card_schedule
 from evonav.search.card import CardConfig, CardSearch
 from evonav.stages._baseline import run_baseline
 
@@ -14,9 +16,12 @@ LOOP_KEYS = ("iterations", "threshold", "bank_episodes", "skip_training_on_tpe_f
              "log_points", "log_interval", "max_tries")
 
 
-def config_from_params(params: dict[str, Any]) -> CardConfig:
+def config_from_params(params: dict[str, Any], schedule: Schedule | None = None) -> CardConfig:
+    """The loop config: the ``card`` group, with iterations set by the search budget
+    (``schedule``, default :func:`~evonav.search.budget.card_schedule`)."""
     g = params["card"]
-    return CardConfig(**{k: g[k] for k in LOOP_KEYS if k in g})
+    s = schedule or card_schedule(params)
+    return CardConfig(**{**{k: g[k] for k in LOOP_KEYS if k in g}, **s.loop})
 
 
 def _summary(search: CardSearch) -> dict[str, Any]:
@@ -36,8 +41,9 @@ def _summary(search: CardSearch) -> dict[str, Any]:
 
 def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None = None
         ) -> dict[str, Any]:
-    cfg = config_from_params(params)
-    return run_baseline(params, outdir, stage="card", setting=setting,
+    schedule = card_schedule(params)  # the budget, derived once here
+    cfg = config_from_params(params, schedule)
+    return run_baseline(params, outdir, stage="card", setting=setting, schedule=schedule,
                         make_search=lambda p, t, chat, out, log: CardSearch(cfg, t, chat, out,
                                                                             log=log),
                         summarise=_summary)

@@ -17,6 +17,7 @@ from typing import Any
 
 from evonav.runrecord import write_json
 from evonav.search.refine import RefineConfig, RefineSearch
+from evonav.search.budget import check_evonav
 from evonav.search.stage3 import config_from_params
 from evonav.stages._common import with_setting
 from evonav.stages._refine import run_refine_stage
@@ -96,8 +97,10 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         ) -> dict[str, Any]:
     """Stage III in ``setting`` (DVC ``foreach``; None = the first of ``settings``)."""
     params = with_setting(params, setting)
+    schedule = check_evonav(params)  # EvoNav within the search budget (search.budget: equal)
+    budget = schedule.to_dict() if schedule else None
     s = params["stage3"]
     cfg = config_from_params(params)
     return run_refine_stage(params, outdir, stage="stage3", config=cfg,
                             input_path=Path(s.get("input", "out/stage2/population.json")),
-                            population=s.get("population"), after=_after(cfg))
+                            population=s.get("population"), budget=budget, after=_after(cfg))

@@ -1,6 +1,7 @@
 """Stage ``table_main``: the paper's Table 1 (SF, ORCA, DS-RNN, CrowdNav++, Eureka, CARD, EvoNav x
 SR CR TR NT PL ITR SD, both settings) with our held-out numbers beside the paper's
-(params ``table_main``). Code: :mod:`evonav.report.table_main`. Writes ``main_table.csv`` (long:
+(params ``table_main``; ``final_eval`` and the recipe's ``train_steps`` for the stated final
+budget and the rows' budget labels). Code: :mod:`evonav.report.table_main`. Writes ``main_table.csv`` (long:
 one row per setting x method x metric, with its source files and run keys), ``main_table.md``,
 ``main_table.tex``, ``per_h.csv``, ``bars.png``/``bars.pdf``, ``claims.md`` (the comparison
 sentences, :mod:`evonav.report.claims`: paired per-episode statistics from the runs' episode
@@ -15,6 +16,7 @@ from typing import Any
 import pandas as pd
 
 from evonav.report import claims as cl
+from evonav.report.budget_labels import budget_notes, stated_final_budget
 from evonav.report import table_main as tm
 from evonav.runrecord import start_run, write_json
 
@@ -35,14 +37,16 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
         classical = pd.read_csv(cpath) if cpath.is_file() else None
         r.log("inputs: %s%s", [str(p) for p in tidy_files], f" + {cpath}" if classical is not None else "")
         cells = tm.ours_cells(tidy, classical, human_num)
-        long = tm.build_long(cells, tm.load_paper_values(paper_path), human_num)
+        final = stated_final_budget(params)
+        long = tm.build_long(cells, tm.load_paper_values(paper_path), human_num, final,
+                             budget_notes(params))
         wide = tm.wide_text(long)
         files = {"csv": outdir / "main_table.csv", "md": outdir / "main_table.md",
                  "tex": outdir / "main_table.tex", "per_h": outdir / "per_h.csv",
                  "figure": outdir / "bars.png", "claims": outdir / "claims.md",
                  "metrics": outdir / "metrics.json"}
         long.to_csv(files["csv"], index=False)
-        files["md"].write_text(tm.to_markdown(wide, human_num))
+        files["md"].write_text(tm.to_markdown(wide, human_num, tm.stated_budget_line(long, final)))
         files["tex"].write_text(tm.to_latex(long, human_num))
         per_h = tm.per_h_summary(tidy, classical)
         per_h.to_csv(files["per_h"], index=False)
@@ -57,6 +61,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
         r.log("claims: %s statistics from %s", "paired" if data.paired else "unpaired",
               data.sources)
         metrics = tm.headline(long)
+        metrics["final_budget_env_steps"] = final
         write_json(files["metrics"], metrics)
         r.extra["missing_rows"] = metrics["missing_rows"]
     return {"files": {k: str(v) for k, v in files.items()}, "metrics": metrics,
