@@ -71,7 +71,7 @@ def row_label(label: str, steps: Iterable[Any], final: int | None,
 def budget_line(final: int | None, episodes: Iterable[Any] = ()) -> str:
     """One sentence for a table's head: the final budget and the test episodes per row."""
     eps = sorted({int(e) for e in episodes if e is not None and e == e})
-    e = (f" E = {'/'.join(str(x) for x in eps)} test episodes per row and H." if eps else "")
+    e = (f" E = {'/'.join(str(x) for x in eps)} test episodes per learned row and H." if eps else "")
     if final is None:
         return "Final budget not stated (no final_eval params)." + e
     return (f"Every learned row trains {fmt_steps(final)} env-steps per training seed (the "

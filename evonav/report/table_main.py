@@ -263,8 +263,10 @@ def plot_bars(per_h: pd.DataFrame, path: str | Path) -> Path:
 
 
 def stated_budget_line(long: pd.DataFrame, final_steps: int | None) -> str:
-    """The budget sentence of the table's head from the final budget and the E of the rows."""
-    eps = [int(e) for v in long["episodes"].dropna().astype(str) for e in v.split(";") if e]
+    """The budget sentence of the table's head from the final budget and the E of the learned
+    rows (the classical rows' E is in their ``source``)."""
+    learned = long[long["n_seeds"].fillna(0).astype(int) > 0]
+    eps = [int(e) for v in learned["episodes"].dropna().astype(str) for e in v.split(";") if e]
     return budget_line(final_steps, eps)
 
 
