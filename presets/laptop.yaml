@@ -25,7 +25,7 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
 
 search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
   budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
-  budget_env_steps: 4480000   # env-steps of training = EvoNav's own schedule at this preset: Stage II 8 x 4 x 1 x 40,000 + Stage III 2 x 2 x 1 x 800,000 (null = that schedule); gives Eureka 5 samples (2 + 2 + 1), CARD 5 iterations
+  budget_env_steps: 4483072   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 8 x 4 x 1 x 40,000 + Stage III 2 x 2 x 1 x 800,768 (K3 in whole PPO rollouts of 1,024) (null = that schedule); gives Eureka 5 samples (2 + 2 + 1), CARD 5 iterations
 
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all

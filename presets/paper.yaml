@@ -25,7 +25,7 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
 
 search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
   budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
-  budget_env_steps: 760960000   # env-steps of training = EvoNav's own schedule at this preset: Stage II 8 x 16 x 1 x 320,000 + Stage III 8 x 3 x 3 x 10,000,000 (null = that schedule); gives Eureka 25 samples (16 + 9), CARD 25 iterations
+  budget_env_steps: 760983040   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 8 x 16 x 1 x 320,000 + Stage III 8 x 3 x 3 x 10,000,320 (K3 in whole PPO rollouts of 480) (null = that schedule); gives Eureka 25 samples (16 + 9), CARD 25 iterations
 
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all

@@ -20,8 +20,10 @@ from tests.test_report_cost import S, _val, root  # noqa: F401  (fixture)
 def _params(budget: int = 3000) -> dict:
     """Schedules on the fixture's scale: EvoNav Stage II 2 x 1 x 100 + Stage III 1 x 1 x 1000."""
     p = load_preset("smoke")
-    p["stage2"].update(population=2, rounds=1, train_steps=100, train_seeds=[0])
-    p["stage3"].update(population=1, rounds=1, train_steps=1000, train_seeds=[0])
+    p["stage2"].update(population=2, rounds=1, train_steps=100, train_seeds=[0],
+                       algo={"preset": "a2c_proxy", "num_envs": 4, "n_steps": 25})  # rollout 100
+    p["stage3"].update(population=1, rounds=1, train_steps=1000, train_seeds=[0],
+                       algo={"preset": "ppo_laptop", "num_envs": 8, "n_steps": 125})  # rollout 1000
     p["search"] = {"budget": "equal", "budget_env_steps": budget}
     return p
 

@@ -28,7 +28,7 @@ def laptop() -> dict:
 
 # ----------------------------------------------------------------------------- equal budget
 
-@pytest.mark.parametrize("budget", [800_000, 1_000_000, 3_999_999, 4_480_000, 4_800_000,
+@pytest.mark.parametrize("budget", [800_768, 1_000_000, 3_999_999, 4_483_072, 4_800_000,
                                     12_345_678, 64_000_000])
 def test_equal_budget_spends_at_most_the_budget_within_one_training(laptop, budget):
     p = _with(laptop, budget="equal", budget_env_steps=budget)
@@ -48,17 +48,17 @@ def test_equal_budget_spends_at_most_the_budget_within_one_training(laptop, budg
 
 def test_per_training_recipe_is_stage3s_times_its_seeds(laptop):
     """A training counts K3 x the training seeds; with 2 seeds the count halves."""
-    p = _with(laptop, budget="equal", budget_env_steps=4_480_000)
+    p = _with(laptop, budget="equal", budget_env_steps=4_483_072)
     p["stage3"]["train_seeds"] = [0, 1]
     s = B.card_schedule(p)
-    assert s.unit_env_steps == 1_600_000 and s.candidates == 2 and s.trainings == 4
-    assert s.env_steps == 3_200_000
+    assert s.unit_env_steps == 1_601_536 and s.candidates == 2 and s.trainings == 4
+    assert s.env_steps == 3_203_072
 
 
 @pytest.mark.parametrize("name, eureka_loop, card_its, budget", [
-    ("laptop", (3, 2, 1), 5, 4_480_000),   # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 800,000
+    ("laptop", (3, 2, 1), 5, 4_483_072),   # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 800,768
     ("smoke", (3, 2, 1), 5, 5_696),        # Stage II 2 x 2 x 400 + Stage III 2 x 2 x 1,024
-    ("paper", (2, 16, 9), 25, 760_960_000),  # 8 x 16 x 320,000 + 8 x 3 x 3 x 1e7
+    ("paper", (2, 16, 9), 25, 760_983_040),  # 8 x 16 x 320,000 + 8 x 3 x 3 x 10,000,320
 ])
 def test_preset_budgets_are_evonavs_own_schedule(name, eureka_loop, card_its, budget):
     p = load_preset(name)
@@ -72,16 +72,34 @@ def test_preset_budgets_are_evonavs_own_schedule(name, eureka_loop, card_its, bu
     assert card.config_from_params(p).iterations == card_its
 
 
+def test_a_training_takes_whole_rollouts(repo_root):
+    """K rounds up to whole rollouts of the algorithm, as the trainings record it: the laptop
+    schedule's parts are the env-steps the committed laptop run's Stage II / III and Eureka /
+    CARD searches recorded (docs/results/laptop, a published-protocol run)."""
+    import json
+
+    assert B.env_steps_per_training(800_000, "ppo_laptop") == 782 * 1024
+    assert B.env_steps_per_training(40_000, "a2c_proxy") == 40_000
+    assert B.env_steps_per_training(10**7, "ppo_paper") == 20_834 * 480
+    p = load_preset("laptop")
+    res = repo_root / "docs/results/laptop"
+    rec = {k: json.loads((res / f"metrics_{k}_random.json").read_text())["env_steps"]
+           for k in ("stage3", "eureka", "card")}
+    pub = B.schedules(p, "published")
+    assert pub["EvoNav"].parts["Stage III"] == rec["stage3"]
+    assert (pub["Eureka"].env_steps, pub["CARD"].env_steps) == (rec["eureka"], rec["card"])
+
+
 def test_evonav_must_fit_the_budget_within_one_stage3_training(laptop):
     s = B.check_evonav(laptop)
-    assert s.parts == {"Stage II": 1_280_000, "Stage III": 3_200_000}
-    B.check_evonav(_with(laptop, budget_env_steps=4_480_000 + 799_999))  # within one training
-    with pytest.raises(ValueError, match=r"EvoNav's Stage II \+ III schedule is 4,480,000"):
+    assert s.parts == {"Stage II": 1_280_000, "Stage III": 3_203_072}
+    B.check_evonav(_with(laptop, budget_env_steps=4_483_072 + 800_767))  # within one training
+    with pytest.raises(ValueError, match=r"EvoNav's Stage II \+ III schedule is 4,483,072"):
         B.check_evonav(_with(laptop, budget_env_steps=4_000_000))  # EvoNav would overspend
     with pytest.raises(ValueError, match="within one Stage III training"):
-        B.check_evonav(_with(laptop, budget_env_steps=4_480_000 + 800_000))  # it would underspend
+        B.check_evonav(_with(laptop, budget_env_steps=4_483_072 + 800_768))  # it would underspend
     # published: EvoNav's schedule is not held to the budget
-    assert B.check_evonav(_with(laptop, budget="published", budget_env_steps=1)).env_steps == 4_480_000
+    assert B.check_evonav(_with(laptop, budget="published", budget_env_steps=1)).env_steps == 4_483_072
 
 
 # ----------------------------------------------------------------------------- published
@@ -93,8 +111,8 @@ def test_published_mode_keeps_the_stated_counts(laptop):
         laptop["eureka"]["iterations"], laptop["eureka"]["samples"], None,
         laptop["card"]["iterations"])
     s = B.eureka_schedule(p)
-    assert s.loop == {} and s.candidates == 4 and s.env_steps == 3_200_000
-    assert B.card_schedule(p).env_steps == 1_600_000
+    assert s.loop == {} and s.candidates == 4 and s.env_steps == 3_203_072
+    assert B.card_schedule(p).env_steps == 1_601_536
     assert "published" in s.to_dict()["label"]
     # no search group at all = published (params from before the group existed)
     old = {k: v for k, v in p.items() if k != "search"}
@@ -105,9 +123,9 @@ def test_published_mode_keeps_the_stated_counts(laptop):
 
 def test_both_readings_from_one_params(laptop):
     eq, pub = B.schedules(laptop, "equal"), B.schedules(laptop, "published")
-    assert eq["EvoNav"].env_steps == pub["EvoNav"].env_steps == 4_480_000
-    assert (eq["Eureka"].env_steps, eq["CARD"].env_steps) == (4_000_000, 4_000_000)
-    assert (pub["Eureka"].env_steps, pub["CARD"].env_steps) == (3_200_000, 1_600_000)
+    assert eq["EvoNav"].env_steps == pub["EvoNav"].env_steps == 4_483_072
+    assert (eq["Eureka"].env_steps, eq["CARD"].env_steps) == (4_003_840, 4_003_840)
+    assert (pub["Eureka"].env_steps, pub["CARD"].env_steps) == (3_203_072, 1_601_536)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -160,7 +178,8 @@ def test_eureka_run_asks_and_trains_the_derived_schedule(tmp_path):
             return [SimpleNamespace(text=code(0.1 * (j + 1))) for j in range(n)]
 
     p = {"search": {"budget": "equal", "budget_env_steps": 730},
-         "stage3": {"train_steps": TCFG.train_steps, "train_seeds": [0]},
+         "stage3": {"train_steps": TCFG.train_steps, "train_seeds": [0],
+                    "algo": {"preset": "ppo_laptop", "num_envs": 4, "n_steps": 25}},  # rollout 100
          "eureka": {"iterations": 9, "samples": 3}}
     cfg = eureka.config_from_params(p)
     assert (cfg.iterations, cfg.samples, cfg.last_samples) == (3, 3, 1)

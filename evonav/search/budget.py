@@ -1,7 +1,10 @@
 """One search budget for every reward-design method (params group ``search``).
 
 A search's compute is counted in **env-steps of policy training** (the simulator steps the
-trainings take; Stage I trains nothing and is not counted). Two modes:
+trainings take; Stage I trains nothing and is not counted). A training of K env-steps takes
+whole rollouts (``num_envs x n_steps`` of its algorithm), so it takes K rounded up to a whole
+number of rollouts (laptop Stage III: 800,000 -> 782 x 1,024 = 800,768); every count here uses
+that rounded number, the one ``costs.csv`` records. Two modes:
 
 * ``search.budget: equal`` -- EvoNav (Stage II + Stage III), Eureka and CARD each spend up to the
   same ``search.budget_env_steps``, and each stays within one candidate training of it:
@@ -127,31 +130,43 @@ def _seeds(g: Mapping[str, Any]) -> int:
     return len(g.get("train_seeds") or [0])
 
 
+def env_steps_per_training(train_steps: int, algo: Any) -> int:
+    """The env-steps a training of ``train_steps`` takes with ``algo`` (a preset name or dict):
+    ``train_steps`` rounded up to whole rollouts of ``num_envs x n_steps``."""
+    from evonav.rl.algo import get_algo_config
+
+    r = get_algo_config(algo).rollout_steps
+    return -(-int(train_steps) // r) * r
+
+
 def _recipe(params: Mapping[str, Any], group: str) -> tuple[int, int]:
-    """(K env-steps, training seeds) of one candidate of ``group`` (its keys over ``stage3``'s,
-    as :func:`evonav.search.reward_design.training_config` reads them)."""
+    """(env-steps of one training, training seeds) of one candidate of ``group`` (its keys over
+    ``stage3``'s, as :func:`evonav.search.reward_design.training_config` reads them)."""
     s3, g = dict(params.get("stage3") or {}), dict(params.get(group) or {})
     k = g.get("train_steps", s3.get("train_steps"))
     seeds = g.get("train_seeds", s3.get("train_seeds"))
-    return _whole(k, f"{group}.train_steps"), len(seeds or [0])
+    algo = g.get("algo", s3.get("algo")) or "ppo_laptop"
+    return env_steps_per_training(_whole(k, f"{group}.train_steps"), algo), len(seeds or [0])
 
 
 # ----------------------------------------------------------------------------- schedules
 
 def evonav_schedule(params: Mapping[str, Any], budget: SearchBudget | None = None) -> Schedule:
     """EvoNav's Stage II + III schedule from its params: per stage, population x rounds x
-    training seeds trainings of K env-steps (``stage2.population`` null = ``stage1.population``;
-    ``stage3.population`` null = every Stage II version, population x rounds)."""
+    training seeds trainings of K env-steps (rounded up to whole rollouts of the stage's
+    algorithm; ``stage2.population`` null = ``stage1.population``; ``stage3.population`` null =
+    every Stage II version, population x rounds)."""
     s1, s2, s3 = (dict(params.get(g) or {}) for g in ("stage1", "stage2", "stage3"))
     pop2 = int(s2.get("population") or s1.get("population") or 1)
     pop3 = int(s3.get("population") or pop2 * int(s2.get("rounds") or 1))
-    parts, cands, runs = {}, 0, 0
-    for name, g, pop in (("Stage II", s2, pop2), ("Stage III", s3, pop3)):
+    parts, cands, runs, unit = {}, 0, 0, 0
+    for name, key, g, pop, algo in (("Stage II", "stage2", s2, pop2, "a2c_proxy"),
+                                    ("Stage III", "stage3", s3, pop3, "ppo_laptop")):
         c = pop * int(g.get("rounds") or 1)
-        k = _whole(g.get("train_steps"), f"{'stage2' if name == 'Stage II' else 'stage3'}.train_steps")
+        k = env_steps_per_training(_whole(g.get("train_steps"), f"{key}.train_steps"),
+                                   g.get("algo") or algo)
         parts[name] = c * _seeds(g) * k
-        cands, runs = cands + c, runs + c * _seeds(g)
-    unit = _whole(s3.get("train_steps"), "stage3.train_steps") * _seeds(s3)
+        cands, runs, unit = cands + c, runs + c * _seeds(g), k * _seeds(g)
     b = budget or SearchBudget()
     return Schedule("EvoNav", b.mode, b.env_steps, unit, cands, runs, sum(parts.values()),
                     parts=parts)
@@ -240,5 +255,5 @@ def schedules(params: Mapping[str, Any], mode: str | None = None) -> dict[str, S
             "CARD": card_schedule(params)}
 
 
-__all__ = ["MODES", "SearchBudget", "Schedule", "search_budget", "evonav_schedule",
+__all__ = ["MODES", "SearchBudget", "Schedule", "search_budget", "env_steps_per_training", "evonav_schedule",
            "check_evonav", "eureka_schedule", "card_schedule", "schedules"]
