@@ -28,8 +28,10 @@ from evonav.stages._errors import NoValidRewardError
 NEUTRAL = ("workers", "backend", "ray_address", "settings", "on_few_valid")
 
 #: Per method, the params that give the search more tries (named in the refusal).
-MORE_TRIES = {"eureka": "eureka.samples, eureka.iterations",
-              "card": "card.max_tries, card.iterations"}
+MORE_TRIES = {"eureka": "search.budget_env_steps with search.budget: equal, else eureka.samples, "
+                        "eureka.iterations",
+              "card": "card.max_tries; search.budget_env_steps with search.budget: equal, else "
+                      "card.iterations"}
 
 
 def default_setting(params: dict[str, Any], stage: str) -> str:

@@ -1,5 +1,7 @@
 """Stage ``stage2``: lightweight proxy rollouts on Stage I's evolved candidates (params
-``stage2``, ``eval``, ``sim``, ``llm``, ``seed``). Persistent output: a killed run resumes."""
+``stage2``, ``eval``, ``sim``, ``llm``, ``seed``; ``search`` and the ``stage3`` schedule for the
+search-budget check, :func:`evonav.search.budget.check_evonav`). Persistent output: a killed run
+resumes."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """Stage ``stage3``: full refinement of Stage II's candidates (params ``stage3``, ``eval``,
-``sim``, ``llm``, ``seed``), the final ranking R3, and the best reward with its trained policy and
+``sim``, ``llm``, ``seed``; ``search`` and the ``stage2`` schedule for the search-budget check,
+:func:`evonav.search.budget.check_evonav`), the final ranking R3, and the best reward with its trained policy and
 evaluation, per setting (DVC ``foreach``).
 
 ``best/`` is the hand-over to the final-evaluation protocol (``final_evonav``): ``reward.py``
