@@ -358,6 +358,7 @@ stages:
       - notebooks/table_main.ipynb
       - evonav/stages/table_main.py
       - evonav/report/table_main.py
+      - evonav/report/budget_labels.py
       - evonav/report/paper_table1.csv
       - out/baselines_classical/summary.csv
       - out/baselines_learned/tidy.csv
@@ -389,6 +390,7 @@ stages:
         - evonav/stages/ablation.py
         - evonav/stages/_common.py
         - evonav/report/ablation.py
+        - evonav/report/budget_labels.py
         - evonav/report/paper_ablation.csv
         - evonav/rl
         - evonav/sim
@@ -624,6 +626,9 @@ stages:
       - notebooks/cost.ipynb
       - evonav/stages/cost.py
       - evonav/report/cost.py
+      - evonav/report/cost_budget.py
+      - evonav/report/cost_render.py
+      - evonav/search/budget.py
       - evonav/report/paper_cost.csv
       - out/stage1
       - out/stage2
