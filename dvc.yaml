@@ -99,6 +99,12 @@ stages:
         - sim
         - eval
         - stage2
+        - search
+        - stage1.population
+        - stage3.population
+        - stage3.rounds
+        - stage3.train_steps
+        - stage3.train_seeds
         - llm
       outs:
         - out/stage2/${item}:
@@ -129,6 +135,12 @@ stages:
         - sim
         - eval
         - stage3
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/stage3/${item}:
@@ -224,6 +236,12 @@ stages:
         - eval
         - stage3
         - eureka
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/eureka/${item}:
@@ -254,6 +272,12 @@ stages:
         - eval
         - stage3
         - card
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/card/${item}:
@@ -334,6 +358,7 @@ stages:
       - notebooks/table_main.ipynb
       - evonav/stages/table_main.py
       - evonav/report/table_main.py
+      - evonav/report/budget_labels.py
       - evonav/report/paper_table1.csv
       - out/baselines_classical/summary.csv
       - out/baselines_learned/tidy.csv
@@ -343,6 +368,8 @@ stages:
     params:
       - preset
       - table_main
+      - final_eval
+      - stage3.train_steps
     outs:
       - out/table_main
     metrics:
@@ -363,6 +390,7 @@ stages:
         - evonav/stages/ablation.py
         - evonav/stages/_common.py
         - evonav/report/ablation.py
+        - evonav/report/budget_labels.py
         - evonav/report/paper_ablation.csv
         - evonav/rl
         - evonav/sim
@@ -528,6 +556,12 @@ stages:
         - eval
         - stage3
         - card
+        - search
+        - stage1.population
+        - stage2.population
+        - stage2.rounds
+        - stage2.train_steps
+        - stage2.train_seeds
         - llm
       outs:
         - out/card_trainall/${item}:
@@ -592,6 +626,9 @@ stages:
       - notebooks/cost.ipynb
       - evonav/stages/cost.py
       - evonav/report/cost.py
+      - evonav/report/cost_budget.py
+      - evonav/report/cost_render.py
+      - evonav/search/budget.py
       - evonav/report/paper_cost.csv
       - out/stage1
       - out/stage2
@@ -607,6 +644,12 @@ stages:
       - preset
       - settings
       - cost
+      - search
+      - stage1
+      - stage2
+      - stage3
+      - eureka
+      - card
     outs:
       - out/cost
     metrics:
