@@ -74,6 +74,17 @@ ROWS: dict[str, tuple[dict[str, Any], str | None, str]] = {
     "curr_mix_e2": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 4, "n_epochs": 2},
                     "0:5=0.5,10=0.5;600000:5=0.2,10=0.3,20=0.5;1200000:10=0.25,20=0.75",
                     "mixed crowds shifting towards 20, 2 epochs of minibatch 512"),
+    "curr_e1_w64": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1},
+                    "0:5;600000:10;1200000:20",
+                    "curriculum 5 -> 10 -> 20, 1 epoch of minibatch 256, network width 64"),
+}
+
+#: rows trained with another network than ``crowdnav_laptop`` (its fields overridden)
+POLICIES: dict[str, dict[str, Any]] = {
+    "curr_e1_w64": {"name": "crowdnav_laptop_w64",
+                    "widths": {"robot_dim": 64, "hh_hidden": 64, "attn_dim": 64, "n_heads": 2,
+                               "spatial_dim": 64, "rh_dim": 32, "core_in": 64,
+                               "goal_relative": True}},
 }
 
 MARKS = (500_000, 1_000_000, 2_000_000, 3_000_000)
@@ -86,9 +97,22 @@ def algo_of(row: str) -> Any:
     return get_algo_config({"preset": "ppo_laptop", **ROWS[row][0]})
 
 
+def policy_of(row: str) -> Any:
+    """The PolicyConfig of a row: ``crowdnav_laptop``, with :data:`POLICIES`' fields if any."""
+    from evonav.rl.policies import PolicyConfig, get_policy_config
+
+    base = get_policy_config("crowdnav_laptop")
+    if row not in POLICIES:
+        return base
+    d = base.to_dict()
+    for k, v in POLICIES[row].items():
+        d[k] = {**d[k], **v} if isinstance(v, dict) else v
+    return PolicyConfig.from_dict(d)
+
+
 def run_row(row: str, steps: int, seed: int, every: int, episodes: int, outdir: Path) -> dict:
     over, crowd, what = ROWS[row]
-    rec = run_one(algo_of(row), "crowdnav_laptop", EVAL_HUMANS, steps, seed, every, episodes,
+    rec = run_one(algo_of(row), policy_of(row), EVAL_HUMANS, steps, seed, every, episodes,
                   outdir, crowd=crowd)
     rec.update(row=row, what=what, anneal=bool(over.get("lr_anneal")))
     return rec

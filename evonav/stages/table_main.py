@@ -16,6 +16,7 @@ from typing import Any
 import pandas as pd
 
 from evonav.report import claims as cl
+from evonav.report import proposer_reading as pr
 from evonav.report.budget_labels import budget_notes, stated_final_budget
 from evonav.report import table_main as tm
 from evonav.runrecord import start_run, write_json
@@ -46,7 +47,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
                  "figure": outdir / "bars.png", "claims": outdir / "claims.md",
                  "metrics": outdir / "metrics.json"}
         long.to_csv(files["csv"], index=False)
-        files["md"].write_text(tm.to_markdown(wide, human_num, tm.stated_budget_line(long, final)))
+        files["md"].write_text(tm.to_markdown(wide, human_num, tm.stated_budget_line(long, final))
+                               + pr.table_note(pr.search_proposers(root)))
         files["tex"].write_text(tm.to_latex(long, human_num))
         per_h = tm.per_h_summary(tidy, classical)
         per_h.to_csv(files["per_h"], index=False)
