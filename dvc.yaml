@@ -173,6 +173,7 @@ stages:
       - stage3.algo
       - stage3.policy
       - stage3.human_num
+      - stage3.crowd
       - stage3.human_nums
       - stage3.timeout_s
     outs:
@@ -204,6 +205,7 @@ stages:
         - stage3.algo
         - stage3.policy
         - stage3.human_num
+        - stage3.crowd
         - stage3.human_nums
         - stage3.timeout_s
       outs:
@@ -309,6 +311,7 @@ stages:
         - stage3.algo
         - stage3.policy
         - stage3.human_num
+        - stage3.crowd
         - stage3.human_nums
         - stage3.timeout_s
       outs:
@@ -340,6 +343,7 @@ stages:
         - stage3.algo
         - stage3.policy
         - stage3.human_num
+        - stage3.crowd
         - stage3.human_nums
         - stage3.timeout_s
       outs:
@@ -409,6 +413,7 @@ stages:
         - stage3.algo
         - stage3.policy
         - stage3.human_num
+        - stage3.crowd
         - stage3.human_nums
         - stage3.timeout_s
         - ablation
@@ -454,6 +459,7 @@ stages:
         - stage3.algo
         - stage3.policy
         - stage3.human_num
+        - stage3.crowd
         - stage3.timeout_s
         - proxy_consistency
       outs:

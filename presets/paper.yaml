@@ -78,6 +78,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   algo: ppo_paper
   policy: crowdnav_paper
   human_num: null            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
+  crowd: null             # CrowdNav++ trains at 20 humans from the start (no curriculum)
   train_seeds: [0, 1, 2]
   eval_episodes: 500      # E3 (stage3 seed manifest), full-length episodes
   human_nums: [20, 5, 10, 15]
@@ -96,6 +97,7 @@ final_eval:               # final-evaluation protocol (evonav.rl.protocol): the 
   train_steps: null        # K env-steps per training = the final budget of every learned row (null = the recipe's K3, the selection budget); a method entry's train_steps departs from it (labelled in the tables)
   algo: null
   human_num: null         # training crowd size (null = recipe's)
+  crowd: null             # training crowd schedule (null = recipe's: stage3.crowd)
   human_nums: [5, 10, 15, 20]   # H evaluated (held-out test manifest)
   episodes: 500           # E test episodes per row and H (the paper's E3; null = eval.episodes)
   workers: 2              # parallel trainings

@@ -25,7 +25,7 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
 
 search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
   budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
-  budget_env_steps: 5696   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 2 x 2 x 1 x 400 + Stage III 2 x 2 x 1 x 1,024 (null = that schedule); gives Eureka 5 samples (2 + 2 + 1), CARD 5 iterations
+  budget_env_steps: 26176   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 2 x 2 x 1 x 400 + Stage III 2 x 2 x 1 x 6,144 (null = that schedule); gives Eureka 4 samples (2 + 2), CARD 4 iterations
 
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all
@@ -74,10 +74,11 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   input: out/stage2/{setting}/population.json
   population: 2
   rounds: 2               # G3
-  train_steps: 1024       # K3
-  algo: ppo_laptop
+  train_steps: 6144       # K3 (3 rollouts of the laptop recipe's 128 x 16)
+  algo: ppo_crowd_e2      # the laptop recipe (3 updates of 2048 env-steps: the curriculum switches twice)
   policy: crowdnav_laptop
-  human_num: 5            # training crowd size; its metrics drive refinement and R3 (null = eval.human_num)
+  human_num: 20           # crowd size of the evaluation that drives refinement and R3 (and of training without a crowd schedule; null = eval.human_num)
+  crowd: "0:5;20%:10;40%:20"   # the laptop curriculum (phase starts as shares of each training)
   train_seeds: [0]
   eval_episodes: 3        # E3 (stage3 seed manifest), full-length episodes
   human_nums: [5, 20]     # H evaluated # H; eval.human_num first drives refinement
@@ -96,6 +97,7 @@ final_eval:               # final-evaluation protocol (evonav.rl.protocol): the 
   train_steps: null        # K env-steps per training = the final budget of every learned row (null = the recipe's K3, the selection budget); a method entry's train_steps departs from it (labelled in the tables)
   algo: null
   human_num: null         # training crowd size (null = recipe's)
+  crowd: null             # training crowd schedule (null = recipe's: stage3.crowd)
   human_nums: [5, 20]   # H evaluated (held-out test manifest)
   episodes: 2             # E test episodes per row and H: smoke = a plumbing check, not the E = 500 of laptop/paper (tables state E)
   workers: 2              # parallel trainings
@@ -148,7 +150,7 @@ proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candida
   finalists: 3            # top candidates of R1 (Stage I ranking)
   select: top             # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top)
   stage2: {train_steps: 400, eval_episodes: 3, train_seeds: [0, 1]}   # smoke default = stage2's own K2 and E2 (algo/policy/human_num/horizon: stage2's)
-  stage3: {train_steps: 1024, eval_episodes: 3, train_seeds: [0, 1]}   # smoke default = stage3's own K3 and E3 (algo/policy/human_num: stage3's)
+  stage3: {train_steps: 6144, eval_episodes: 3, train_seeds: [0, 1]}   # smoke default = stage3's own K3 and E3 (algo/policy/human_num: stage3's)
   top_k: 3                # top-k preservation for k = 1..top_k
   bootstrap: 500         # seeded paired resamples of candidates for the 95 % interval of each rho
   workers: 2              # parallel trainings

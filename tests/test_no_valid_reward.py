@@ -61,14 +61,14 @@ def test_search_refuses_with_the_reasons(name, server, tmp_path):
     msg = str(exc.value)
     assert isinstance(exc.value, StageError)
     assert f"The {label} search ended without a valid reward" in msg
-    # smoke, equal search budget: Eureka asks 2 + 2 + 1 samples (evonav.search.budget); CARD: one
-    # answer per request, repairs included
+    # smoke, equal search budget: Eureka asks 2 + 2 samples (evonav.search.budget: 26,176
+    # env-steps of 6,144 per training); CARD: one answer per request, repairs included
     if name == "card":
         answers = len(server.requests)
     else:
         cfg = stage.config_from_params(_params(server, tmp_path))
         answers = sum(cfg.samples_in(i) for i in range(cfg.iterations))
-        assert answers == 5
+        assert answers == 4
     assert f"none of its {answers} answer(s)" in msg
     assert "syntax x" in msg and "e.g." in msg
     assert f"Transcript: {out / 'llm'}" in msg

@@ -23,7 +23,13 @@ def _with(p: dict, **search) -> dict:
 
 @pytest.fixture(scope="module")
 def laptop() -> dict:
-    return load_preset("laptop")
+    """The laptop preset with the Stage III recipe the committed laptop results were made with
+    (issue 26: K3 800,000 of ``ppo_laptop`` at 5 humans; budget 4,483,072): the arithmetic
+    below is pinned on it, independent of today's preset recipe (tested separately below)."""
+    p = load_preset("laptop")
+    p["stage3"].update(train_steps=800_000, algo="ppo_laptop", human_num=5, crowd=None)
+    p["search"]["budget_env_steps"] = 4_483_072
+    return p
 
 
 # ----------------------------------------------------------------------------- equal budget
@@ -56,8 +62,8 @@ def test_per_training_recipe_is_stage3s_times_its_seeds(laptop):
 
 
 @pytest.mark.parametrize("name, eureka_loop, card_its, budget", [
-    ("laptop", (3, 2, 1), 5, 4_483_072),   # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 800,768
-    ("smoke", (3, 2, 1), 5, 5_696),        # Stage II 2 x 2 x 400 + Stage III 2 x 2 x 1,024
+    ("laptop", (2, 2, 2), 4, 13_281_280),  # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 3,000,320
+    ("smoke", (2, 2, 2), 4, 26_176),       # Stage II 2 x 2 x 400 + Stage III 2 x 2 x 6,144
     ("paper", (2, 16, 9), 25, 760_983_040),  # 8 x 16 x 320,000 + 8 x 3 x 3 x 10,000,320
 ])
 def test_preset_budgets_are_evonavs_own_schedule(name, eureka_loop, card_its, budget):
@@ -72,7 +78,7 @@ def test_preset_budgets_are_evonavs_own_schedule(name, eureka_loop, card_its, bu
     assert card.config_from_params(p).iterations == card_its
 
 
-def test_a_training_takes_whole_rollouts(repo_root):
+def test_a_training_takes_whole_rollouts(repo_root, laptop):
     """K rounds up to whole rollouts of the algorithm, as the trainings record it: the laptop
     schedule's parts are the env-steps the committed laptop run's Stage II / III and Eureka /
     CARD searches recorded (docs/results/laptop, a published-protocol run)."""
@@ -81,7 +87,8 @@ def test_a_training_takes_whole_rollouts(repo_root):
     assert B.env_steps_per_training(800_000, "ppo_laptop") == 782 * 1024
     assert B.env_steps_per_training(40_000, "a2c_proxy") == 40_000
     assert B.env_steps_per_training(10**7, "ppo_paper") == 20_834 * 480
-    p = load_preset("laptop")
+    assert B.env_steps_per_training(3_000_000, "ppo_crowd_e2") == 1_465 * 2_048
+    p = laptop
     res = repo_root / "docs/results/laptop"
     rec = {k: json.loads((res / f"metrics_{k}_random.json").read_text())["env_steps"]
            for k in ("stage3", "eureka", "card")}
