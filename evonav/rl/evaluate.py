@@ -29,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -265,7 +265,8 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
                    batch_size: int = DEFAULT_BATCH_SIZE, horizon_steps: int | None = None,
                    crowdnav_compat: bool = False, keep_records: bool = False,
                    extra_columns: Mapping[str, Any] | None = None,
-                   torch_threads: int | None = 1) -> tuple[pd.DataFrame, pd.DataFrame]:
+                   torch_threads: int | None = 1,
+                   on_record: Callable[[Any], None] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Evaluate ``policy`` on ``seeds``; return ``(episodes, summary)``.
 
     :param policy: the wrapped model (:class:`SB3RobotPolicy` or :func:`load_policy`).
@@ -288,6 +289,8 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
         as is). One thread: the batches are small, and a second thread on a loaded machine
         makes every forward many times slower (measured: 5-11 ms instead of 0.3-0.6 ms per
         env-step, ``benchmarks/eval_speed.py``); the results do not change.
+    :param on_record: called with every finished EpisodeRecord, each H's in manifest order
+        (e.g. :mod:`evonav.rl.horizon` takes Stage II's short-horizon view from it).
     :return: per-episode table (one row per episode and H) and its summary by setting/policy/H.
     """
     from evonav.rl.train import resolve_sim_config
@@ -307,7 +310,7 @@ def evaluate_model(policy: SB3RobotPolicy, seeds: Sequence[int] | Any, sim_cfg: 
     name = policy_name or policy.name
     cfgs = [cfg if h == cfg.human_num else cfg.replace(human_num=h) for h in hs]
     kw = dict(policy_name=name, batch_size=batch_size, crowdnav_compat=crowdnav_compat,
-              keep_records=keep_records)
+              keep_records=keep_records, on_record=on_record)
     with torch_threads_set(torch_threads):
         if getattr(policy, "acts_on_observations", False) and len(cfgs) > 1:
             evs = evaluate_episode_groups(policy, seeds, cfgs, **kw)   # every H in lock step
