@@ -450,6 +450,7 @@ stages:
         - stage2.policy
         - stage2.human_num
         - stage2.horizon_steps
+        - stage2.outcome_horizon
         - stage2.timeout_s
         - stage3.algo
         - stage3.policy

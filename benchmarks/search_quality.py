@@ -4,6 +4,7 @@
                      [--dataset data/trajectories] [--scenarios 30] [--population 8] [--generations 5]
     .venv/bin/python benchmarks/search_quality.py train  [--preset laptop] [--train-seeds 0 1]
     .venv/bin/python benchmarks/search_quality.py refine [--seeds 0 1 2] [--finalists 4] [--rounds 3]
+                     [--keep-rule paired_se|revert_z]
     .venv/bin/python benchmarks/search_quality.py table
 
 (a) ``stage1``: per library and search seed, Stage I evolution (offline proposer, the stage's
@@ -15,6 +16,8 @@
     ``--rounds`` rounds against training the top ``finalists x rounds`` distinct Stage I
     candidates once each (equal training budget); each arm's winner is then retrained with
     fresh seeds (``--check-seeds``) so that the comparison is free of the winner's curse.
+    ``--keep-rule`` picks the lineages' keep rule (default: the preset's ``stage2.keep_rule``;
+    :mod:`evonav.search.keep`); runs of different rules go to different folders and rows.
 (c) both offline libraries (``--libraries``).
 
 Results go to ``out/search_quality/*.csv`` (one row per run, appended as they finish);
@@ -167,9 +170,15 @@ def cmd_refine(args: argparse.Namespace) -> None:
             budget = args.finalists * args.rounds
             t0 = time.time()
             cfg = replace(_stage2_cfg(args, args.train_seeds), rounds=args.rounds)
+            if args.keep_rule:
+                cfg = replace(cfg, keep_rule=args.keep_rule)
             prop = OfflineProposer(seed=seed, library=lib)
-            ref = RefineSearch(cfg, prop, pool[: args.finalists], out / "refine" / f"{lib}-s{seed}")
+            tag = "" if cfg.keep_rule == "revert_z" else f"-{cfg.keep_rule}"
+            ref = RefineSearch(cfg, prop, pool[: args.finalists],
+                               out / "refine" / f"{lib}-s{seed}{tag}")
             rfinal, _ = ref.run()
+            hist = ref.history_table()
+            kept = int(hist.loc[hist["round"] > 0, "kept"].astype(bool).sum())
             flat = replace(cfg, rounds=1)
             unr = RefineSearch(flat, make_proposer({"llm": {"proposer": "offline"}}, None),
                                pool[:budget], out / "unrefined" / f"{lib}-s{seed}")
@@ -182,7 +191,9 @@ def cmd_refine(args: argparse.Namespace) -> None:
                                         ("unrefined", uwin, len(unr.costs) // len(cfg.train_seeds))):
                 fresh = _train_one(check, arm, win.source, out / "check" / f"{lib}-s{seed}-{arm}")
                 row = {"library": lib, "search_seed": seed, "arm": arm, "trainings": trainings,
-                       "budget": budget, "winner": win.id,
+                       "budget": budget, "winner": win.id, "keep_rule": cfg.keep_rule,
+                       "kept_edits": kept if arm == "refined" else None,
+                       "selected_q_se": (win.extra.get("score") or {}).get("q_se"),
                        "selected_q": (win.metrics or {}).get("SR", 0) - (win.metrics or {}).get("CR", 0),
                        **{f"fresh_{k}": v for k, v in fresh.items()},
                        "wall_s": round(time.time() - t0, 1)}
@@ -200,6 +211,9 @@ def cmd_table(args: argparse.Namespace) -> None:
             print(f"## {name}: not measured\n")
             continue
         df = pd.read_csv(p)
+        if name == "refine" and "keep_rule" in df:
+            df["keep_rule"] = df["keep_rule"].fillna("revert_z")  # rows from before the option
+            by = ["keep_rule", *by]
         g = df.groupby(by)[cols].agg(["mean", "std", "count"]).round(3)
         print(f"## {name}\n\n{g.to_markdown()}\n\n{df.to_markdown(index=False)}\n")
 
@@ -229,6 +243,8 @@ def main() -> None:
     c.add_argument("--rounds", type=int, default=3)
     c.add_argument("--train-seeds", type=int, nargs="+", default=[0])
     c.add_argument("--check-seeds", type=int, nargs="+", default=[100, 101])
+    c.add_argument("--keep-rule", choices=["paired_se", "revert_z"], default=None,
+                   help="the lineages' keep rule (default: the preset's stage2.keep_rule)")
     sub.add_parser("table")
     args = ap.parse_args()
     {"stage1": cmd_stage1, "train": cmd_train, "refine": cmd_refine,

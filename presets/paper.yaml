@@ -60,7 +60,8 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   human_num: null            # crowd size for training and evaluation (null = eval.human_num)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
-  horizon_steps: 100      # T_short
+  horizon_steps: 100      # T_short: the evaluation horizon of Stage II (PL, ITR and SD are measured over the first T_short steps, as always)
+  outcome_horizon: full   # full: an episode still running at T_short is played on to the full episode length for its outcome, so SR CR TR NT and the selection score count real timeouts (one full-length evaluation; docs/fidelity.md "Stage II's T_short") | short: it counts as a timeout at T_short (the evaluation before)
   workers: 2             # parallel trainings (process backend)
   backend: process        # process | ray (in the lock; cluster: ray_address, docs/ray.md)
   ray_address: null       # null = start a local Ray instance
@@ -68,7 +69,10 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
   timeout_s: 3600
-  revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
+  keep_rule: paired_se    # which version a lineage keeps after an edit (evonav.search.keep; docs/search_quality.md): paired_se = the edit only when its SR-CR gain over its parent, paired over the same episodes and training seeds, exceeds keep_z standard errors (else the parent; edits not kept are not ranked) | revert_z = the rule before (revert to the best when the latest is worse by > revert_z se; every version ranked)
+  keep_z: 2.0             # paired_se margin in standard errors, one-sided (2: ~2.3 %; 1.645: 5 %)
+  keep_seed_sd: 0.10      # sd of q = SR-CR across training seeds at this fidelity: the training noise, added to the paired se (laptop proxy_consistency q_std less its evaluation noise, both stages: 0.10)
+  revert_z: 1.0           # keep_rule revert_z: a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 
 stage3:                   # full refinement (CrowdNav++-class attention policy, PPO)
   input: out/stage2/{setting}/population.json
@@ -88,7 +92,10 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
   timeout_s: null
-  revert_z: 1.0           # a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
+  keep_rule: paired_se    # which version a lineage keeps after an edit (evonav.search.keep; docs/search_quality.md): paired_se = the edit only when its SR-CR gain over its parent, paired over the same episodes and training seeds, exceeds keep_z standard errors (else the parent; edits not kept are not ranked) | revert_z = the rule before (revert to the best when the latest is worse by > revert_z se; every version ranked)
+  keep_z: 2.0             # paired_se margin in standard errors, one-sided (2: ~2.3 %; 1.645: 5 %)
+  keep_seed_sd: 0.10      # sd of q = SR-CR across training seeds at this fidelity: the training noise, added to the paired se (laptop proxy_consistency q_std less its evaluation noise, both stages: 0.10)
+  revert_z: 1.0           # keep_rule revert_z: a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 
 final_eval:               # final-evaluation protocol (evonav.rl.protocol): the learned rows of the main table
   recipe: stage3          # training recipe group: null entries below take its train_steps / algo / human_num / human_nums / timeout_s

@@ -1,6 +1,6 @@
 """The modules split out of ``rl.train``, ``rl.workers``, ``rl.protocol``, ``rewards.sandbox``,
-``sim.world`` and ``sim.orca`` keep every old import path: each name re-exported from its old module is the very
-object of its new home."""
+``sim.world``, ``sim.orca`` and ``search.refine`` keep every old import path: each name
+re-exported from its old module is the very object of its new home."""
 
 from __future__ import annotations
 
@@ -60,6 +60,9 @@ MOVED = {
     },
     "evonav.sim.orca": {
         "evonav.sim.orca_lp": ["RVO_EPSILON", "orca_velocity", "_det", "_lp1", "_lp2", "_lp3"],
+    },
+    "evonav.search.refine": {
+        "evonav.search.refine_config": ["RefineConfig", "config_from_group"],
     },
 }
 CASES = [(old, new, n if isinstance(n, tuple) else (n, n))

@@ -68,7 +68,10 @@ def _initial(n=3):
     return pop
 
 
-CFG = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=2, train_seeds=(0, 1))
+#: The rule before keep_rule existed (every measured version ranked); tests/test_refine_keep.py
+#: covers the default paired_se rule.
+CFG = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=2, train_seeds=(0, 1),
+                   keep_rule="revert_z")
 
 
 def _search(tmp_path, trainer=None, killer_round=None):
@@ -219,7 +222,8 @@ def test_refinement_reverts_a_worse_edit_and_ranks_all_versions(tmp_path):
 
     init = [Individual(id=f"s1-c{k}", generation=0, source=f"# v{k}\n" + SEED_REWARD_SOURCE,
                        func_name="compute_reward", operation="initial") for k in range(2)]
-    cfg = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=50)
+    cfg = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=50,
+                       keep_rule="revert_z")
     prop = ScriptedRefiner()
     s = RefineSearch(cfg, prop, init, tmp_path, train=FakeTrainer(), evaluate=evaluate)
     final, ranking = s.run()

@@ -196,11 +196,15 @@ def search_sections(root: Path, settings: Sequence[str]) -> list[Section]:
     spec = (("stage1", "Stage I (analytical rules)", ("rank", "id", "score", "generation"),
              ("convergence.png",), ("best_score1", "seed_score1", "crowdnav_score1", "distinct_valid",
                                     "candidates", "failed", "proposer")),
-            ("stage2", "Stage II (proxy rollouts)", ("rank", "id", "SR", "CR", "TR", "NT", "ITR"),
-             ("round_metrics.png",), ("best_id", "best_SR", "best_CR", "env_steps", "train_cpu_s",
-                                      "proposer", "ranking_fallback")),
-            ("stage3", "Stage III (full refinement)", ("rank", "id", "SR", "CR", "TR", "NT", "ITR"),
-             ("round_metrics.png",), ("best_id", "best_SR", "best_CR", "untrained_SR", "env_steps",
+            ("stage2", "Stage II (proxy rollouts)",
+             ("rank", "id", "q", "q_se", "q_lo", "q_hi", "SR", "CR", "TR", "NT", "ITR"),
+             ("round_metrics.png",), ("best_id", "best_SR", "best_CR", "best_q", "best_q_se",
+                                      "kept_edits", "rejected_edits", "cut_share_mean",
+                                      "env_steps", "train_cpu_s", "proposer", "ranking_fallback")),
+            ("stage3", "Stage III (full refinement)",
+             ("rank", "id", "q", "q_se", "q_lo", "q_hi", "SR", "CR", "TR", "NT", "ITR"),
+             ("round_metrics.png",), ("best_id", "best_SR", "best_CR", "best_q", "best_q_se",
+                                      "kept_edits", "rejected_edits", "untrained_SR", "env_steps",
                                       "train_cpu_s", "proposer")),
             ("eureka", "Eureka search", (), ("progress.png",), ()),
             ("card", "CARD search", (), ("progress.png",), ()),
@@ -219,6 +223,11 @@ def search_sections(root: Path, settings: Sequence[str]) -> list[Section]:
             text = md_table(mt)
             if cols:
                 text += "\n\nRanking (best first):\n\n" + _ranking(read_json(folder / "population.json"), cols)
+            sel = m.get("selection")
+            if isinstance(sel, dict) and sel.get("rows"):
+                text += ("\n\nCandidates taken from the previous stage (q = SR-CR there, with its "
+                         f"standard error and 95 % interval); {sel.get('note', '')}:\n\n"
+                         + md_table(pd.DataFrame(sel["rows"])))
             out.append(Section(key, t, text=text, figures=_figs(folder, figs)))
     return out
 

@@ -47,12 +47,18 @@ def fidelity_config(params: Mapping[str, Any], stage: str, *, train_steps: int,
 
 
 def per_seed_q(episodes_csv: Path, human_num: int) -> dict[int, float]:
-    """``{training seed: SR - CR}`` from an evaluation's ``episodes.csv`` (empty if absent)."""
+    """``{training seed: SR - CR}`` from an evaluation's ``episodes.csv`` (empty if absent), with
+    the full-length outcomes where the table has them (``outcome_full``: a short-horizon
+    evaluation with ``outcome_horizon: full``)."""
     if not Path(episodes_csv).is_file():
         return {}
     ep = pd.read_csv(episodes_csv)
     if "H" in ep.columns:
         ep = ep[ep["H"] == human_num]
+    if "outcome_full" in ep.columns:
+        return {int(s): float((g["outcome_full"] == "success").mean()
+                              - (g["outcome_full"] == "collision").mean())
+                for s, g in ep.groupby("train_seed")}
     return {int(s): float(g["success"].astype(bool).mean() - g["collision"].astype(bool).mean())
             for s, g in ep.groupby("train_seed")}
 
@@ -98,7 +104,8 @@ def measure(cfg: RefineConfig, pop: Sequence[Individual], folder: str | Path, *,
                      "seeds_ok": len(ok), "seeds": ",".join(str(s) for s in cfg.train_seeds),
                      "train_steps": cfg.train_steps, "H": h,
                      "manifest": f"{cfg.stage}[0:{cfg.eval_episodes}]"
-                                 + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else ""),
+                                 + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else "")
+                                 + (", outcomes at full length" if cfg.full_outcomes else ""),
                      "ok": bool(ok), "failure": failure, "folder": str(runs_dir / ind.id)})
         log(f"  {cfg.stage} {ind.id}: q={q:.3f} ({len(ok)}/{len(res)} trainings ok)")
     return pd.DataFrame(rows), pd.DataFrame(costs)

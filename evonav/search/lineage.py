@@ -5,10 +5,13 @@ A lineage is the sequence of versions of one candidate, one per round. Every ver
 and evaluated on ``n = E x len(train_seeds)`` episodes. A version is compared by its *quality*
 ``q = SR - CR`` (fractions, in [-1, 1]): an episode scores +1 on success, -1 on a collision, 0 on
 a timeout, so ``q`` is the mean episode score and its standard error is
-``se(q) = sqrt(((SR + CR) - q^2) / n)``. The next refinement starts from the latest version,
+``se(q) = sqrt(((SR + CR) - q^2) / n)``. With E = 50 and SR around 0.5, se(SR) is about 0.07.
+
+Which version the next refinement starts from is the keep rule's (:mod:`evonav.search.keep`,
+params ``<stage>.keep_rule``). :func:`choose_base` is the ``revert_z`` rule: the latest version,
 unless it is worse than the lineage's best by more than ``z`` standard errors of the
 difference, ``q_best - q_latest > z * sqrt(se_best^2 + se_latest^2)`` (or it failed): then the
-lineage *reverts* to its best version. With E = 50 and SR around 0.5, se(SR) is about 0.07.
+lineage *reverts* to its best version.
 """
 
 from __future__ import annotations
@@ -118,10 +121,13 @@ def _cell(m: Mapping[str, float] | None, key: str) -> str:
     return "n/a" if v is None else f"{float(v):.2f}" if key not in ("ITR",) else f"{float(v):.1f}"
 
 
-def history_text(versions: Sequence[Individual], n: int, z: float = 1.0) -> str:
+def history_text(versions: Sequence[Individual], n: int, z: float = 1.0,
+                 outcomes: Sequence[str] | None = None) -> str:
     """The lineage's versions as a markdown table: per round the metrics (SR with its standard
     error over ``n`` episodes), the quality ``SR-CR +- se``, the edit that made the version and
-    what the search did with it; a failed version shows its error instead of metrics."""
+    what the search did with it (``outcomes[k]``, the keep rule's reason for version ``k``;
+    None: the :func:`choose_base` reason with ``z``); a failed version shows its error instead
+    of metrics."""
     head = ("| round | version | " + " | ".join(h for _, h in COLUMNS)
             + " | SR-CR +- se | edit | outcome |")
     rows = [head, "|" + "---|" * (len(COLUMNS) + 5)]
@@ -136,10 +142,10 @@ def history_text(versions: Sequence[Individual], n: int, z: float = 1.0) -> str:
             cells = [f"failed: {f.get('kind', 'error')}: {str(f.get('message', ''))[:200]}"]
             cells += [""] * (len(COLUMNS) - 1)
             q = "n/a"
-        if k + 1 < len(versions):
-            outcome = choose_base(versions[: k + 1], n, z).reason
+        if outcomes is not None:
+            outcome = outcomes[k]
         else:
-            outcome = choose_base(versions, n, z).reason
+            outcome = choose_base(versions[: k + 1], n, z).reason
         edit = str(v.extra.get("edit") or ("initial version" if k == 0 else v.notes))[:240]
         rows.append(f"| {v.generation} | {v.id} | " + " | ".join(cells)
                     + f" | {q} | {edit} | {outcome} |")

@@ -7,17 +7,25 @@ Paper Alg. 1 lines 12-30, top to bottom, for a population of N lineages:
    sandbox's limits; a candidate that fails during training gets its typed failure and *no*
    metrics (its error text is what the proposer sees next);
 2. evaluate each trained policy deterministically on E scenarios of the stage's seed manifest
-   (horizon T_short for Stage II) and form M(r) = (SR, NT, PL, ITR, SD) (+ CR, TR), the mean
-   across training seeds;
-3. if g < G-1: each lineage picks the version to refine (:mod:`evonav.search.lineage`: the
-   latest, unless it is worse than the lineage's best beyond the evaluation's noise, then it
-   reverts to the best) and hands its metric tuple (with units), the lineage's history (every
-   version's metrics with their standard errors, the edit that made it, kept or reverted) and,
-   for a failed training, its error text to the proposer, which edits the code (an invalid edit
-   keeps the base version; code already measured is not trained again);
-4. after the last round: the proposer ranks every measured version of every round (one per
-   code digest) from their metrics (R2 / R3); a version whose training failed is never ranked
-   as if measured: it comes last.
+   (horizon T_short for Stage II, its outcomes counted at the full episode length:
+   :mod:`evonav.rl.horizon`) and form M(r) = (SR, NT, PL, ITR, SD) (+ CR, TR), the mean across
+   training seeds; the per-episode outcomes are kept for paired comparisons
+   (``extra["scores"]``, :mod:`evonav.search.paired`);
+3. each new version is judged against its parent (:mod:`evonav.search.keep`, params
+   ``keep_rule``): with ``paired_se`` it is kept only when its paired gain in SR - CR over the
+   same episodes exceeds ``keep_z`` standard errors of the stage's noise, else the lineage keeps
+   its parent; the decision, the difference and its standard error are recorded
+   (``extra["keep"]``); every version also records its selection score with its standard error
+   and interval (``extra["score"]``, :mod:`evonav.search.uncertainty`);
+4. if g < G-1: each lineage hands its current version (the one it kept) with its metric tuple
+   (with units), the lineage's history (every version's metrics with their standard errors,
+   the edit that made it, the keep decision) and, for a failed training, its error text to the
+   proposer, which edits the code (an invalid edit keeps the base version; code already
+   measured is not trained again);
+5. after the last round: the proposer ranks (R2 / R3) the versions the rule keeps
+   (:func:`evonav.search.keep.ranking_pool`: each lineage's current version for ``paired_se``,
+   every measured version for ``revert_z``), one per code digest; a version whose training
+   failed is never ranked as if measured: it comes last.
 
 Every candidate version is evaluated before it is ranked: the refinement of the last round that
 Alg. 1 writes is not made (it could not be measured). Checkpoints: every finished training
@@ -30,140 +38,23 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import pandas as pd
 
 from evonav import progress
 from evonav.llm.base import Feedback, OpContext, Proposer
-from evonav.rl.defaults import EVAL_BATCH_SIZE
 from evonav.runrecord import write_json
-from evonav.search.lineage import choose_base, edit_summary, history_text, quality, quality_se
+from evonav.search.keep import ranking_pool, walk
+from evonav.search.lineage import edit_summary, history_text, quality
+from evonav.search.paired import read_scores
 from evonav.search.population import Individual
+from evonav.search.refine_config import RefineConfig, config_from_group  # noqa: F401
 from evonav.search.refine_rl import (METRIC_KEYS, default_evaluate, default_train,  # noqa: F401
                                      training_tasks)
-
-
-@dataclass(frozen=True)
-class RefineConfig:
-    """One training-based stage.
-
-    stage: "stage2" or "stage3" (names ids, the seed manifest and accounting);
-    rounds: G; train_steps: K env-steps per training; algo / policy: presets of
-    :mod:`evonav.rl.train` / :mod:`evonav.rl.policies` (or dicts of fields);
-    train_seeds: one training per seed and candidate (metrics = mean across seeds);
-    eval_episodes: E scenarios of the ``stage`` manifest; horizon_steps: cut evaluation episodes
-    at T_short steps (None = full episodes); human_nums: evaluate at these H; the first one is
-    also the training crowd size and feeds the proposer; sim: SimConfig overrides; workers: parallel trainings; timeout_s: per
-    training; limits: reward-sandbox limits (dict); seed: root seed of the proposer calls;
-    backend: "process" (local worker processes) or "ray" (``pip install 'evonav[ray]'``;
-    ray_address None starts a local instance; each training asks for ray_num_cpus CPUs and,
-    when CUDA is present, one GPU); revert_z: a lineage reverts to its best version when the
-    latest is worse by more than revert_z standard errors (:mod:`evonav.search.lineage`);
-    device: torch device of trainings and evaluation ("cpu" | "cuda" | "auto"; not part of
-    the fingerprint); eval_batch_size: env slots stepped together in an evaluation (params
-    ``eval.batch_size``; speed only, not part of the fingerprint); flat_obs: train on flat
-    observations (:mod:`evonav.rl.flatobs`; speed only, the same trained weights; not part of
-    the fingerprint); bf16: bf16 autocast of the attention extractor in training
-    (:mod:`evonav.rl.precision`; changes results: in the fingerprint when true); crowd: crowd
-    sizes during training (:mod:`evonav.rl.crowd` spec; None = every env at ``human_nums[0]``;
-    in the fingerprint when set).
-    """
-
-    stage: str = "stage2"
-    rounds: int = 2
-    train_steps: int = 8000
-    algo: Any = "a2c_proxy"
-    policy: Any = "proxy_a2c"
-    train_seeds: tuple[int, ...] = (0,)
-    eval_episodes: int = 50
-    horizon_steps: int | None = 100
-    human_nums: tuple[int, ...] = (20,)
-    sim: dict[str, Any] = field(default_factory=dict)
-    workers: int = 2
-    timeout_s: float | None = None
-    limits: dict[str, Any] = field(default_factory=dict)
-    seed: int = 0
-    torch_threads: int = 1
-    backend: str = "process"
-    ray_address: str | None = None
-    ray_num_cpus: float = 1.0
-    revert_z: float = 1.0
-    device: str = "cpu"
-    eval_batch_size: int = EVAL_BATCH_SIZE
-    flat_obs: bool = False
-    bf16: bool = False
-    crowd: Any = None
-
-    def __post_init__(self) -> None:
-        from evonav.rl.crowd_schedule import crowd_spec
-
-        object.__setattr__(self, "crowd", crowd_spec(self.crowd, f"{self.stage}.crowd"))
-        if self.rounds < 1 or self.train_steps < 1 or self.eval_episodes < 1:
-            raise ValueError("rounds, train_steps and eval_episodes must be >= 1")
-        if not self.train_seeds or not self.human_nums:
-            raise ValueError("train_seeds and human_nums must not be empty")
-        if self.backend not in ("process", "ray"):
-            raise ValueError(f"backend must be 'process' or 'ray', got {self.backend!r}")
-
-    def fingerprint(self) -> dict[str, Any]:
-        """The settings that decide results (where trainings run does not)."""
-        d = asdict(self)
-        for k in ("workers", "backend", "ray_address", "ray_num_cpus", "device", "eval_batch_size",
-                  "flat_obs"):
-            d.pop(k)
-        if not self.train_bf16:  # absent when off: fingerprints as before the option
-            d.pop("bf16")
-        if self.crowd is None:
-            d.pop("crowd")
-        return json.loads(json.dumps(d, default=repr))
-
-    @property
-    def train_bf16(self) -> bool:
-        """Whether the trainings run with bf16 autocast (on, and the policy has the attention
-        extractor: :func:`evonav.rl.precision.bf16_applies`)."""
-        from evonav.rl.precision import bf16_applies
-
-        return bool(self.bf16) and bf16_applies(self.policy)
-
-
-def config_from_group(params: Mapping[str, Any], stage: str, *, algo: str, policy: str,
-                      horizon_steps: int | None, extra_human_nums: Sequence[int] = ()
-                      ) -> RefineConfig:
-    """Map a params group (``stage2`` / ``stage3``) onto a :class:`RefineConfig`.
-
-    The training crowd size is ``<stage>.human_num`` (default ``eval.human_num``); it comes
-    first in ``human_nums``, followed by ``extra_human_nums`` (other evaluated counts).
-    ``algo`` / ``policy`` / ``horizon_steps`` are the defaults when the group omits them.
-    """
-    s = params[stage]
-    h = int(s.get("human_num") or params.get("eval", {}).get("human_num", 20))
-    hs = [h] + [int(x) for x in extra_human_nums if int(x) != h]
-    return RefineConfig(stage=stage, rounds=int(s["rounds"]), train_steps=int(s["train_steps"]),
-                        algo=s.get("algo", algo), policy=s.get("policy", policy),
-                        train_seeds=tuple(int(x) for x in s.get("train_seeds", [0])),
-                        eval_episodes=int(s["eval_episodes"]), horizon_steps=horizon_steps,
-                        human_nums=tuple(hs), sim=dict(params.get("sim") or {}),
-                        workers=int(s.get("workers", 2)), timeout_s=s.get("timeout_s"),
-                        limits={**(params.get("sandbox") or {}), **(s.get("sandbox") or {})},
-                        backend=s.get("backend", "process"), ray_address=s.get("ray_address"),
-                        revert_z=float(s.get("revert_z", 1.0)),
-                        device=str(s.get("device", "cpu")),
-                        flat_obs=_flag(s, "flat_obs", stage), bf16=_flag(s, "bf16", stage),
-                        crowd=s.get("crowd"),
-                        eval_batch_size=int((params.get("eval") or {}).get("batch_size")
-                                            or EVAL_BATCH_SIZE),
-                        seed=int(params.get("seed", 0)))
-
-
-def _flag(group: Mapping[str, Any], key: str, where: str) -> bool:
-    v = group.get(key, False)
-    if not isinstance(v, bool):
-        raise ValueError(f"{where}.{key} must be true or false, got {v!r}")
-    return v
+from evonav.search.uncertainty import selection_score
 
 
 def focus_note(m: dict[str, float], population: Sequence[dict[str, float]]) -> str:
@@ -207,7 +98,8 @@ class RefineSearch:
         self.tag = tag
         self.initial = [Individual(id=f"{tag}-r00-c{k:02d}", generation=0, source=i.source,
                                    func_name=i.func_name, operation="initial", parents=(i.id,),
-                                   notes=f"from {i.id}", proposer=i.proposer)
+                                   notes=f"from {i.id}", proposer=i.proposer,
+                                   extra=_handoff(i))
                         for k, i in enumerate(initial)]
         self.rounds: list[list[Individual]] = []
         self.costs: list[dict[str, Any]] = []
@@ -248,16 +140,31 @@ class RefineSearch:
                 ind.metrics = None
                 continue
             progress.note(f"evaluating {ind.id}")
-            ind.metrics, per_h = self.evaluate(cfg, ind, ok, self._round_dir(g) / ind.id)
+            folder = self._round_dir(g) / ind.id
+            ind.metrics, per_h = self.evaluate(cfg, ind, ok, folder)
             ind.extra["per_h"] = per_h
             ind.extra["train"] = [r.to_dict() for r in ok]
+            scores = read_scores(folder / "episodes.csv", int(cfg.human_nums[0]))
+            if scores is not None:
+                ind.extra["scores"] = scores.to_dict()
         for ind in pop:
             rep = first[ind.digest]
             if rep is not ind:
                 ind.metrics = dict(rep.metrics) if rep.metrics else None
                 ind.failure = dict(rep.failure) if rep.failure else None
-                ind.extra.update({k: rep.extra[k] for k in ("per_h", "train") if k in rep.extra})
+                ind.extra.update({k: rep.extra[k] for k in ("per_h", "train", "scores")
+                                  if k in rep.extra})
                 ind.extra["same_code_as"] = rep.id
+
+    def _judge(self, g: int, pop: list[Individual]) -> None:
+        """Record round g's keep decisions (``extra["keep"]``) and selection scores with their
+        uncertainty (``extra["score"]``)."""
+        n, s, rule = self._episodes(), len(self.cfg.train_seeds), self.cfg.keep()
+        for k, ind in enumerate(pop):
+            versions = [r[k] for r in self.rounds[:g]] + [ind]
+            ind.extra["keep"] = walk(versions, rule, n, s)[1][-1].to_dict()
+            ind.extra["score"] = (selection_score(ind, n, s, rule.seed_sd) if is_measured(ind)
+                                  else None)
 
     def lineage(self, k: int, upto: int | None = None) -> list[Individual]:
         """The versions of lineage ``k`` in rounds 0..upto (default: all finished rounds)."""
@@ -268,24 +175,23 @@ class RefineSearch:
         return int(self.cfg.eval_episodes) * len(self.cfg.train_seeds)
 
     def _refine(self, g: int, pop: list[Individual]) -> list[Individual]:
-        """Round g+1's population: each lineage's base version (latest, or its best after a
-        worse result) edited by the proposer from its metrics, history, or error."""
+        """Round g+1's population: each lineage's current version (the one the keep rule kept)
+        edited by the proposer from its metrics, history, or error."""
         metrics = [i.metrics for i in pop if i.metrics]
-        n, z = self._episodes(), self.cfg.revert_z
+        n, s, rule = self._episodes(), len(self.cfg.train_seeds), self.cfg.keep()
         progress.note(f"proposer refines {len(pop)} candidates")
         nxt = []
         for k in range(len(pop)):
             versions = self.lineage(k, g)
-            dec = choose_base(versions, n, z)
-            base = dec.base
-            if dec.reverted:
-                self.log(f"{self.cfg.stage} lineage {k}: {dec.reason}")
+            base, records = walk(versions, rule, n, s)
+            reverted, reason = base is not versions[-1], records[-1].reason
+            self.log(f"{self.cfg.stage} lineage {k}: {reason}")
             seed = int(np.random.SeedSequence([self.cfg.seed, 7, g, k]).generate_state(1)[0])
             ctx = OpContext(stage=self.cfg.stage, generation=g, seed=seed,
                             tags={"candidate": base.id})
             m = {key: float(v) for key, v in (base.metrics or {}).items()
                  if key in METRIC_KEYS and v is not None}
-            hist = history_text(versions, n, z)
+            hist = history_text(versions, n, outcomes=[r.reason for r in records])
             if base.failed or not m:
                 f = base.failure or {}
                 fb = Feedback(error=f"{f.get('kind', 'error')}: {f.get('message', '')}",
@@ -306,7 +212,7 @@ class RefineSearch:
                                          + "; ".join(prop.failures[-1:]),
                                    proposer=prop.proposer)
                 child.extra["edit"] = "refinement invalid; base version kept"
-            child.extra["base"] = {"id": base.id, "reverted": dec.reverted, "reason": dec.reason}
+            child.extra["base"] = {"id": base.id, "reverted": reverted, "reason": reason}
             nxt.append(child)
         return nxt
 
@@ -339,6 +245,7 @@ class RefineSearch:
             else:
                 n0 = len(self.costs)
                 self._measure(g, pop)
+                self._judge(g, pop)
                 self._save_round(g, pop, self.costs[n0:])
                 self.log(f"{self.cfg.stage} round {g}: " + ", ".join(
                     f"{i.id} SR={_f(i.metrics, 'SR')} CR={_f(i.metrics, 'CR')}" for i in pop))
@@ -346,7 +253,9 @@ class RefineSearch:
             if g < self.cfg.rounds - 1:
                 nxt_done = self._round_dir(g + 1) / "round.json"
                 pop = self._refine(g, pop) if not nxt_done.exists() else pop
-        return self._rank(self.all_versions())
+        n, s = self._episodes(), len(self.cfg.train_seeds)
+        lineages = [self.lineage(k) for k in range(len(self.rounds[0]))]
+        return self._rank(ranking_pool(lineages, self.all_versions(), self.cfg.keep(), n, s))
 
     def all_versions(self) -> list[Individual]:
         """Every version of every round, one per code digest (its first measurement)."""
@@ -370,7 +279,8 @@ class RefineSearch:
                                    f"{i.id}: {(i.failure or {}).get('message', '?')}"
                                    for i in failed[:5]))
         ranking = self.proposer.rank([i.view() for i in measured],
-                                     [i.metrics or {} for i in measured],
+                                     [{k: v for k, v in (i.metrics or {}).items()
+                                       if k in METRIC_KEYS} for i in measured],
                                      context=OpContext(stage=self.cfg.stage,
                                                        generation=self.cfg.rounds, seed=seed))
         by_id = {i.id: i for i in measured}
@@ -379,22 +289,35 @@ class RefineSearch:
     # ------------------------------------------------------------------ outputs
     def history_table(self) -> pd.DataFrame:
         """One row per (round, candidate): metrics, failure, lineage slot, the quality
-        ``SR-CR`` with its standard error, the edit, and the base the next round refines."""
+        ``q = SR-CR`` with its standard error and interval (``q_se``, ``q_lo``, ``q_hi``:
+        :func:`evonav.search.uncertainty.selection_score`), the share of episodes cut at
+        T_short (``CUT``, Stage II with full-length outcomes), the edit, the keep decision on
+        the version (``keep_rule``, ``keep_against``, ``keep_diff``, ``keep_se``,
+        ``keep_margin``, ``keep_pairs``, ``keep_paired``, ``kept``, ``keep_reason``) and the
+        base the next round refines (``next_base``, ``reverted`` = not the latest)."""
         rows = []
-        n, z = self._episodes(), self.cfg.revert_z
+        n, s, rule = self._episodes(), len(self.cfg.train_seeds), self.cfg.keep()
         for g, pop in enumerate(self.rounds):
             for k, ind in enumerate(pop):
                 row = {"round": g, "lineage": k, "id": ind.id, "failed": ind.failed,
                        "failure": (ind.failure or {}).get("message")}
                 row.update({m: (ind.metrics or {}).get(m) for m in METRIC_KEYS})
                 ok = is_measured(ind)
+                sc = (ind.extra.get("score") or selection_score(ind, n, s, rule.seed_sd)) \
+                    if ok else {}
                 row["q"] = quality(ind.metrics) if ok else None
-                row["q_se"] = quality_se(ind.metrics, n) if ok else None
+                row.update({c: sc.get(c) for c in ("q_se", "q_lo", "q_hi")})
+                row["CUT"] = (ind.metrics or {}).get("CUT")
                 row["same_code_as"] = ind.extra.get("same_code_as")
                 row["edit"] = ind.extra.get("edit")
-                dec = choose_base(self.lineage(k, g), n, z)
-                row["next_base"] = dec.base.id
-                row["reverted"] = dec.reverted
+                base, records = walk(self.lineage(k, g), rule, n, s)
+                rec = records[-1]
+                row.update({"keep_rule": rec.rule, "keep_against": rec.against,
+                            "keep_diff": rec.diff, "keep_se": rec.se, "keep_margin": rec.margin,
+                            "keep_pairs": rec.n_pairs, "keep_paired": rec.paired,
+                            "kept": rec.kept, "keep_reason": rec.reason})
+                row["next_base"] = base.id
+                row["reverted"] = base is not ind
                 rows.append(row)
         return pd.DataFrame(rows)
 
@@ -402,6 +325,15 @@ class RefineSearch:
 def is_measured(ind: Individual) -> bool:
     """A candidate whose training ran and was evaluated (metrics present, no failure)."""
     return ind.failure is None and bool(ind.metrics)
+
+
+def _handoff(ind: Individual) -> dict[str, Any]:
+    """What an initial version records of the candidate it came from: the previous stage's
+    selection score with its uncertainty (``extra["handoff"]``), or its Score1."""
+    sc = ind.extra.get("score")
+    if isinstance(sc, dict):
+        return {"handoff": {"from": ind.id, **sc}}
+    return {"handoff": {"from": ind.id, "score1": ind.score}} if ind.score is not None else {}
 
 
 def _f(m: dict | None, k: str) -> str:

@@ -61,13 +61,21 @@ def default_evaluate(cfg: RefineConfig, ind: Individual, runs: Sequence[Any], fo
                      ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Evaluate every trained model of ``ind`` on the stage's manifest; return the metric tuple
     (mean across training seeds, at ``human_nums[0]``) and the per-H summary rows. Cached in
-    ``folder/eval.json`` (keyed by the models' paths and the config)."""
+    ``folder/eval.json`` (keyed by the models' paths and the config's evaluation settings); the
+    per-episode table is ``folder/episodes.csv``.
+
+    With a short horizon and ``outcome_horizon: full`` (Stage II's default) every episode is
+    played to the full length once (:func:`evonav.rl.horizon.evaluate_short_full`): the table is
+    the T_short view plus ``cut`` / ``outcome_full`` / ``steps_full``, SR / CR / TR / NT count
+    the full-length outcomes, PL / ITR / SD the first T_short steps, and the metrics gain
+    ``CUT``, the share of episodes still running at T_short."""
     from evonav.rl.evaluate import evaluate_model, load_policy, seed_mean_std
+    from evonav.rl.horizon import cut_share, evaluate_short_full, outcome_view
     from evonav.rl.train import resolve_device, resolve_sim_config
     from evonav.sim.manifest import make_manifest
 
     cache = folder / "eval.json"
-    key = {"config": cfg.fingerprint(), "models": [r.model_path for r in runs]}
+    key = {"config": cfg.eval_fingerprint(), "models": [r.model_path for r in runs]}
     if cache.exists():
         d = json.loads(cache.read_text())
         if d.get("key") == key:
@@ -77,17 +85,28 @@ def default_evaluate(cfg: RefineConfig, ind: Individual, runs: Sequence[Any], fo
     frames = []
     for r in runs:
         pol = load_policy(r.model_path, cfg.policy, name=ind.id, device=resolve_device(cfg.device))
-        ep, _ = evaluate_model(pol, seeds, sim, human_nums=list(cfg.human_nums),
-                               horizon_steps=cfg.horizon_steps,
-                               batch_size=cfg.eval_batch_size, torch_threads=cfg.torch_threads,
-                               extra_columns={"train_seed": r.seed, "candidate": ind.id})
+        extra = {"train_seed": r.seed, "candidate": ind.id}
+        if cfg.full_outcomes:
+            ep = evaluate_short_full(pol, seeds, sim, horizon_steps=int(cfg.horizon_steps),
+                                     human_nums=list(cfg.human_nums),
+                                     batch_size=cfg.eval_batch_size,
+                                     torch_threads=cfg.torch_threads, extra_columns=extra)
+        else:
+            ep, _ = evaluate_model(pol, seeds, sim, human_nums=list(cfg.human_nums),
+                                   horizon_steps=cfg.horizon_steps,
+                                   batch_size=cfg.eval_batch_size,
+                                   torch_threads=cfg.torch_threads, extra_columns=extra)
         frames.append(ep)
     episodes = pd.concat(frames, ignore_index=True)
     folder.mkdir(parents=True, exist_ok=True)
     episodes.to_csv(folder / "episodes.csv", index=False)
-    table = seed_mean_std(episodes)
+    table = seed_mean_std(outcome_view(episodes))
+    if cfg.full_outcomes:
+        table["CUT"] = [cut_share(episodes, int(h)) for h in table["H"]]
     per_h = json.loads(table.to_json(orient="records"))
     main = table[table["H"] == cfg.human_nums[0]].iloc[0]
     metrics = {k: (None if pd.isna(main[k]) else float(main[k])) for k in METRIC_KEYS}
+    if cfg.full_outcomes:
+        metrics["CUT"] = float(main["CUT"])
     write_json(cache, {"key": key, "metrics": metrics, "per_h": per_h})
     return metrics, per_h

@@ -2,8 +2,12 @@
 :class:`evonav.search.refine.RefineSearch`; this module maps params ``stage2`` onto it.
 
 Defaults follow the paper: a lightweight proxy A2C trained from scratch for K2 steps, E2
-evaluation episodes of horizon T_short, G2 rounds. ``stage2.human_num`` (default
-``eval.human_num``) is the crowd size of both training and evaluation."""
+evaluation episodes of horizon T_short (``stage2.horizon_steps``), G2 rounds.
+``stage2.human_num`` (default ``eval.human_num``) is the crowd size of both training and
+evaluation. ``stage2.outcome_horizon`` (default ``full``) counts each episode's outcome at the
+full episode length, an episode still running at T_short being played on
+(:mod:`evonav.rl.horizon`); ``short`` counts it at T_short, as a timeout (the evaluation before).
+The keep rule of the lineages is ``stage2.keep_rule`` (:mod:`evonav.search.keep`)."""
 
 from __future__ import annotations
 

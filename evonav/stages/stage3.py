@@ -81,11 +81,13 @@ def _after(cfg: RefineConfig):
         write_json(out / "meta.json", {
             "id": best.id, "digest": hashlib.sha256(best.source.encode()).hexdigest()[:16],
             "score": best.metrics, "score_kind": SELECTION_LABEL,
+            "selection_score": best.extra.get("score"),
             "setting": (cfg.sim or {}).get("setting", "random")})
         for t in best.extra.get("train", []):
             _copy_model(t, out)
         write_json(out / "evaluation.json", {"id": best.id, "kind": SELECTION_LABEL,
                                              "metrics": best.metrics,
+                                             "selection_score": best.extra.get("score"),
                                              "per_h": best.extra.get("per_h")})
         unt = untrained_summary(cfg, out)
         run.log("untrained SR=%.3f vs best SR=%s", unt["SR"], (best.metrics or {}).get("SR"))
