@@ -152,6 +152,15 @@ def test_real_training_and_evaluation(tmp_path):
     assert 0.0 <= m["SR"] <= 1.0 and abs(m["SR"] + m["CR"] + m["TR"] - 1.0) < 1e-9
     ev = json.loads((tmp_path / "rounds" / "g00" / "s2-r00-c00" / "eval.json").read_text())
     assert ev["metrics"] == m
+    # Stage II's default counts outcomes at the full episode length past T_short (20 steps here)
+    import pandas as pd
+
+    ep = pd.read_csv(tmp_path / "rounds" / "g00" / "s2-r00-c00" / "episodes.csv")
+    assert {"cut", "outcome_full", "steps_full"} <= set(ep.columns)
+    assert (ep["steps"] <= 20).all() and (ep["steps_full"] >= ep["steps"]).all()
+    assert m["CUT"] == pytest.approx(float(ep["cut"].mean()))
+    assert m["SR"] == pytest.approx(float((ep["outcome_full"] == "success").mean()))
+    assert final[0].extra["scores"]["score"] and final[0].extra["keep"]["decision"] == "initial"
 
 
 @pytest.mark.ray
