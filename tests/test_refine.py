@@ -68,7 +68,10 @@ def _initial(n=3):
     return pop
 
 
-CFG = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=2, train_seeds=(0, 1))
+#: The rule before keep_rule existed (every measured version ranked); tests/test_refine_keep.py
+#: covers the default paired_se rule.
+CFG = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=2, train_seeds=(0, 1),
+                   keep_rule="revert_z")
 
 
 def _search(tmp_path, trainer=None, killer_round=None):
@@ -149,6 +152,15 @@ def test_real_training_and_evaluation(tmp_path):
     assert 0.0 <= m["SR"] <= 1.0 and abs(m["SR"] + m["CR"] + m["TR"] - 1.0) < 1e-9
     ev = json.loads((tmp_path / "rounds" / "g00" / "s2-r00-c00" / "eval.json").read_text())
     assert ev["metrics"] == m
+    # Stage II's default counts outcomes at the full episode length past T_short (20 steps here)
+    import pandas as pd
+
+    ep = pd.read_csv(tmp_path / "rounds" / "g00" / "s2-r00-c00" / "episodes.csv")
+    assert {"cut", "outcome_full", "steps_full"} <= set(ep.columns)
+    assert (ep["steps"] <= 20).all() and (ep["steps_full"] >= ep["steps"]).all()
+    assert m["CUT"] == pytest.approx(float(ep["cut"].mean()))
+    assert m["SR"] == pytest.approx(float((ep["outcome_full"] == "success").mean()))
+    assert final[0].extra["scores"]["score"] and final[0].extra["keep"]["decision"] == "initial"
 
 
 @pytest.mark.ray
@@ -219,7 +231,8 @@ def test_refinement_reverts_a_worse_edit_and_ranks_all_versions(tmp_path):
 
     init = [Individual(id=f"s1-c{k}", generation=0, source=f"# v{k}\n" + SEED_REWARD_SOURCE,
                        func_name="compute_reward", operation="initial") for k in range(2)]
-    cfg = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=50)
+    cfg = RefineConfig(stage="stage2", rounds=3, train_steps=100, eval_episodes=50,
+                       keep_rule="revert_z")
     prop = ScriptedRefiner()
     s = RefineSearch(cfg, prop, init, tmp_path, train=FakeTrainer(), evaluate=evaluate)
     final, ranking = s.run()
