@@ -80,13 +80,20 @@ ROWS: dict[str, tuple[dict[str, Any], str | None, str]] = {
     "curr_e1_lin": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1,
                      "lr_anneal": True}, "0:5;600000:10;1200000:20",
                     "curriculum 5 -> 10 -> 20, 1 epoch of minibatch 256, lr annealed linearly to 0"),
+    "dsrnn_e1": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1},
+                 "0:5;600000:10;1200000:20", "DS-RNN (dsrnn_laptop) on curr_e1's recipe"),
+    "dsrnn_e2": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 4, "n_epochs": 2},
+                 "0:5;600000:10;1200000:20", "DS-RNN (dsrnn_laptop) on curr_e2's recipe"),
     "curr_e1_w64": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1},
                     "0:5;600000:10;1200000:20",
                     "curriculum 5 -> 10 -> 20, 1 epoch of minibatch 256, network width 64"),
 }
 
-#: rows trained with another network than ``crowdnav_laptop`` (its fields overridden)
-POLICIES: dict[str, dict[str, Any]] = {
+#: rows trained with another network than ``crowdnav_laptop``: a policy preset name, or fields
+#: of ``crowdnav_laptop`` overridden
+POLICIES: dict[str, str | dict[str, Any]] = {
+    "dsrnn_e1": "dsrnn_laptop",
+    "dsrnn_e2": "dsrnn_laptop",
     "curr_e1_w64": {"name": "crowdnav_laptop_w64",
                     "widths": {"robot_dim": 64, "hh_hidden": 64, "attn_dim": 64, "n_heads": 2,
                                "spatial_dim": 64, "rh_dim": 32, "core_in": 64,
@@ -110,6 +117,8 @@ def policy_of(row: str) -> Any:
     base = get_policy_config("crowdnav_laptop")
     if row not in POLICIES:
         return base
+    if isinstance(POLICIES[row], str):
+        return get_policy_config(POLICIES[row])
     d = base.to_dict()
     for k, v in POLICIES[row].items():
         d[k] = {**d[k], **v} if isinstance(v, dict) else v
@@ -223,7 +232,7 @@ def plot(outdir: Path, rows: list[str], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, r in enumerate(rows):
+    for i, r in enumerate([r for r in rows if load_runs(outdir, r)]):  # one colour per row drawn
         for j, rec in enumerate(load_runs(outdir, r)):
             xs = [x["env_steps"] / 1e6 for x in rec["rows"]]
             cs = [x.get("cpu_s", np.nan) / 3600 for x in rec["rows"]]

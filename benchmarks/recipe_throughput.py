@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from crowd_recipe import ROWS, algo_of  # noqa: E402
+from crowd_recipe import ROWS, algo_of, policy_of  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,7 +42,7 @@ def measure(row: str, steps: int, seed: int, phase: int) -> tuple[float, float]:
         crowd = parse_schedule([{"from": 0, "humans": dict(crowd.phases[min(phase, len(
             crowd.phases) - 1)].mix)}])
     with tempfile.TemporaryDirectory(dir=os.environ.get("TMPDIR")) as d:
-        r = train_candidate("crowdnav", algo_of(row), "crowdnav_laptop", SimConfig(human_num=20),
+        r = train_candidate("crowdnav", algo_of(row), policy_of(row), SimConfig(human_num=20),
                             steps, seed, d, log_formats=(), save_model=False, crowd=crowd)
     assert r.ok, r.failure
     return r.env_steps / r.cpu_s, r.cpu_s

@@ -79,7 +79,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   population: 2
   rounds: 2               # G3
   train_steps: 6144       # K3 (3 rollouts of the laptop recipe's 128 x 16)
-  algo: ppo_crowd_e2      # the laptop recipe (3 updates of 2048 env-steps: the curriculum switches twice)
+  algo: ppo_crowd_e1      # the laptop recipe (3 updates of 2048 env-steps: the curriculum switches twice)
   policy: crowdnav_laptop
   human_num: 20           # crowd size of the evaluation that drives refinement and R3 (and of training without a crowd schedule; null = eval.human_num)
   crowd: "0:5;20%:10;40%:20"   # the laptop curriculum (phase starts as shares of each training)

@@ -110,7 +110,8 @@ def test_presets_state_one_final_budget_and_power(name: str) -> None:
     departs = {k for k, m in fe["methods"].items() if m.get("train_steps")}
     assert departs == ({"dsrnn"} if name == "laptop" else set())
     assert all(fe["methods"][k].get("budget_note") for k in departs)
-    if name == "laptop":
-        assert fe["methods"]["dsrnn"]["train_steps"] * 8 == p["stage3"]["train_steps"]
+    if name == "laptop":  # equal CPU: DS-RNN costs 5.3x per env-step at 20 humans (ppo_crowd_e1)
+        k_ds, k3 = fe["methods"]["dsrnn"]["train_steps"], p["stage3"]["train_steps"]
+        assert 5.0 <= k3 / k_ds <= 5.6 and p["stage3"]["algo"] == "ppo_crowd_e1"
     assert fe["episodes"] == (500 if name != "smoke" else 2)
     assert len(fe["train_seeds"]) == {"smoke": 2, "laptop": 3, "paper": 5}[name]

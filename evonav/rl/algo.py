@@ -89,8 +89,10 @@ class AlgoConfig:
 #: steps, 4 epochs of batch 256, rewards scaled by the running return std, timeouts bootstrapped;
 #: "ppo_laptop_v0" = the laptop recipe before issue 11 (no reward scaling, timeouts terminal);
 #: "ppo_crowd" = ppo_laptop with 128 envs x 16 steps and 8 minibatches (issue 25, docs/fidelity.md
-#: "Training at 20 humans"); "ppo_crowd_e2" = ppo_crowd with 2 epochs of minibatch 512, the laptop
-#: preset's 20-human recipe (with the crowd curriculum of params stage3.crowd); "a2c_proxy" = SB3's A2C defaults (RMSprop lr 7e-4, n_steps 5) on 8 envs.
+#: "Training at 20 humans"); "ppo_crowd_e1" = ppo_crowd with 1 epoch (8 minibatches of 256), the
+#: laptop preset's 20-human recipe (with the crowd curriculum of params stage3.crowd; SR 0.74 +- 0.03
+#: at 20 humans after 3M env-steps, 3 seeds); "ppo_crowd_e2" = 2 epochs of minibatch 512 (0.73 +- 0.07,
+#: 1.3x slower); "a2c_proxy" = SB3's A2C defaults (RMSprop lr 7e-4, n_steps 5) on 8 envs.
 ALGO_PRESETS: dict[str, AlgoConfig] = {
     "ppo_paper": AlgoConfig(),
     "ppo_laptop": AlgoConfig(num_envs=16, n_steps=64, n_epochs=4, n_minibatches=4,
@@ -103,6 +105,9 @@ ALGO_PRESETS: dict[str, AlgoConfig] = {
     "ppo_crowd": AlgoConfig(num_envs=128, n_steps=16, n_epochs=4, n_minibatches=8,
                             learning_rate=3e-4, clip_range_vf=None, normalize_reward=True,
                             bootstrap_timeouts=True),
+    "ppo_crowd_e1": AlgoConfig(num_envs=128, n_steps=16, n_epochs=1, n_minibatches=8,
+                               learning_rate=3e-4, clip_range_vf=None, normalize_reward=True,
+                               bootstrap_timeouts=True),
     "ppo_crowd_e2": AlgoConfig(num_envs=128, n_steps=16, n_epochs=2, n_minibatches=4,
                                learning_rate=3e-4, clip_range_vf=None, normalize_reward=True,
                                bootstrap_timeouts=True),
