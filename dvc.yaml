@@ -61,6 +61,7 @@ stages:
         - notebooks/stage1.ipynb
         - evonav/stages/stage1.py
         - evonav/search
+        - evonav/stages/_reach.py
         - evonav/rewards
         - evonav/llm
         - evonav/prompts
@@ -87,6 +88,7 @@ stages:
         - notebooks/stage2.ipynb
         - evonav/stages/stage2.py
         - evonav/stages/_refine.py
+        - evonav/stages/_reach.py
         - evonav/search
         - evonav/rl
         - evonav/sim
@@ -123,6 +125,7 @@ stages:
         - notebooks/stage3.ipynb
         - evonav/stages/stage3.py
         - evonav/stages/_refine.py
+        - evonav/stages/_reach.py
         - evonav/search
         - evonav/rl
         - evonav/sim
@@ -224,6 +227,7 @@ stages:
         - notebooks/eureka.ipynb
         - evonav/stages/eureka.py
         - evonav/stages/_baseline.py
+        - evonav/stages/_reach.py
         - evonav/search
         - evonav/rl
         - evonav/sim
@@ -260,6 +264,7 @@ stages:
         - notebooks/card.ipynb
         - evonav/stages/card.py
         - evonav/stages/_baseline.py
+        - evonav/stages/_reach.py
         - evonav/search
         - evonav/rl
         - evonav/sim
@@ -544,6 +549,7 @@ stages:
         - evonav/stages/card_trainall.py
         - evonav/stages/card.py
         - evonav/stages/_baseline.py
+        - evonav/stages/_reach.py
         - evonav/search
         - evonav/rl
         - evonav/sim

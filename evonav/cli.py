@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from evonav import __version__
+from evonav.params import PRESETS
 
 
 def available_stages() -> list[str]:
@@ -32,6 +33,7 @@ def _cmd_stage(args: argparse.Namespace) -> int:
     module = importlib.import_module(f"evonav.stages.{args.name}")
     params = load_params(args.params)
     outdir = args.outdir or f"out/{args.name}"
+    from evonav.llm.errors import LLMError
     from evonav.stages._errors import StageError
 
     try:
@@ -45,6 +47,13 @@ def _cmd_stage(args: argparse.Namespace) -> int:
         print(f"evonav stage {args.name}: stopped: {e}\n(details: {outdir}/log.txt and "
               f"{outdir}/run.json; finished results are kept)", file=sys.stderr)
         return 1
+    except LLMError as e:  # the server went away or rejected a request mid-run: its message says what to do
+        if args.traceback:
+            raise
+        print(f"evonav stage {args.name}: stopped: the LLM server failed: {e}\n(details: "
+              f"{outdir}/log.txt and {outdir}/run.json; finished results are kept, a re-run "
+              f"resumes)", file=sys.stderr)
+        return 1
     print(f"stage {args.name}: wrote {outdir}")
     return 0
 
@@ -54,6 +63,48 @@ def _cmd_preset(args: argparse.Namespace) -> int:
 
     dst = use_preset(args.name, args.target)
     print(f"params: preset {args.name} -> {dst}")
+    return 0
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    """``evonav plan``: what a preset schedules per stage, with estimated hours."""
+    from dataclasses import replace
+
+    from evonav.params import load_params, load_preset, preset_path
+    from evonav.report.plan import build_plan
+    from evonav.report.plan_model import Machine
+    from evonav.report.plan_rates import Rates
+    from evonav.report.plan_render import as_json, check_table, render
+
+    if args.preset:
+        params, source = load_preset(args.preset), str(preset_path(args.preset).name)
+        source = f"presets/{source}"
+    else:
+        params, source = load_params(args.params), str(args.params)
+    machine = Machine.from_params(params)
+    if args.cores is not None:
+        machine = replace(machine, cores=args.cores)
+    if args.gpus is not None:
+        machine = replace(machine, gpus=args.gpus)
+    rates = Rates.load()
+    try:
+        plans = build_plan(params, rates, machine)
+    except (KeyError, ValueError, TypeError) as e:
+        print(f"evonav plan: cannot plan {source}: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+    if args.check:
+        from evonav.report.plan_check import compare, recorded
+
+        rows = compare(plans, recorded(args.check, params))
+        if args.json:
+            print(json.dumps({"check": rows}, indent=2))
+        else:
+            print(check_table(rows), end="")
+        return 1 if any(r["check"] == ">" for r in rows) else 0
+    if args.json:
+        print(json.dumps(as_json(params, plans, rates, machine, source), indent=2))
+    else:
+        print(render(params, plans, rates, machine, source), end="")
     return 0
 
 
@@ -89,10 +140,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="show the Python traceback of a stage that stops with a stated reason")
     p.set_defaults(func=_cmd_stage)
 
-    p = sub.add_parser("preset", help="switch params.yaml to a preset (smoke, laptop, paper)")
-    p.add_argument("name", choices=["smoke", "laptop", "paper"])
+    p = sub.add_parser("preset", help="switch params.yaml to a preset (" + ", ".join(PRESETS) + ")")
+    p.add_argument("name", choices=list(PRESETS))
     p.add_argument("--target", default=None, help="file to write (default: params.yaml at the repo root)")
     p.set_defaults(func=_cmd_preset)
+
+    p = sub.add_parser("plan", help="print what a preset costs before it runs: per stage trainings, "
+                                    "env-steps, evaluation episodes, LLM calls, estimated hours")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--preset", choices=list(PRESETS), default=None, help="plan a preset")
+    g.add_argument("--params", default="params.yaml", help="plan a params file (default: params.yaml)")
+    p.add_argument("--cores", type=int, default=None, help="CPU cores of the machine (default: params machine.cores)")
+    p.add_argument("--gpus", type=int, default=None, help="GPUs of the machine (default: params machine.gpus)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    p.add_argument("--check", default=None, metavar="DIR",
+                   help="compare the plan with what a finished run under DIR (holding out/) recorded")
+    p.set_defaults(func=_cmd_plan)
 
     p = sub.add_parser("params", help="print the resolved params (or one group) as JSON")
     p.add_argument("group", nargs="?", default=None)

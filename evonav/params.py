@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import yaml
 
-PRESETS = ("smoke", "laptop", "paper")
+PRESETS = ("smoke", "laptop", "workstation", "paper")
 
 
 def repo_root() -> Path:

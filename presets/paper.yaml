@@ -1,8 +1,11 @@
 # evonav parameters, grouped by stage. This file is the "paper" preset (the paper's appendix values; GPU-scale).
-# Switch preset with:  evonav preset smoke|laptop|paper   (copies presets/<name>.yaml over params.yaml)
+# Switch preset with:  evonav preset smoke|laptop|workstation|paper   (copies presets/<name>.yaml over params.yaml)
 preset: paper
 seed: 0
 settings: [random, no_random]        # the settings the search and final-evaluation stages run in (DVC foreach)
+machine:                  # what this preset is sized for (one GPU and 16 cores for the trainings; gpt-oss-120b served by vLLM on its own GPU or machine); read only by `evonav plan` (its hour estimates)
+  cores: 16
+  gpus: 1
 
 sim:                      # evonav.sim.SimConfig overrides on top of each setting's preset (CrowdNav++ values)
   human_num: 20
@@ -42,7 +45,7 @@ stage1:                   # evolution via analytical rules
   restart: 0.25
   max_repairs: 2
   on_few_valid: fail      # fewer valid candidates than stage2.population: fail (with the reasons) | continue (hand on the valid ones)
-  workers: 2              # sandbox worker processes
+  workers: 14             # sandbox worker processes (16 cores: two left for the stage and the server client)
   budget_s: 120           # CPU-time budget per candidate evaluation (s; wall-clock backstop: sandbox wall_factor x this)
   rules:
     key: [succeeded, not_collided, progress, neg_intrusion, min_gap, neg_time]   # tiers: reached goal > still going > collided; within a tier by the terms below (docs/score1.md: chosen by Stage III prediction)
@@ -61,10 +64,10 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short
-  workers: 2             # parallel trainings (process backend)
+  workers: 14            # parallel trainings (process backend): the proxy is small, one core each
   backend: process        # process | ray (in the lock; cluster: ray_address, docs/ray.md)
   ray_address: null       # null = start a local Ray instance
-  device: auto             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
+  device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU); the A2C proxy (8 envs x 5 steps) gains nothing on a GPU
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
   timeout_s: 3600
@@ -81,10 +84,10 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   train_seeds: [0, 1, 2]
   eval_episodes: 500      # E3 (stage3 seed manifest), full-length episodes
   human_nums: [20, 5, 10, 15]
-  workers: 2             # parallel trainings (process backend)
+  workers: 8             # parallel trainings (process backend): 8 paper-width trainings share the GPU, two cores each (docs/fidelity.md "GPU"); Eureka and CARD train with these too
   backend: process        # process | ray (in the lock; cluster: ray_address, docs/ray.md)
   ray_address: null       # null = start a local Ray instance
-  device: auto             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
+  device: auto             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU); Eureka and CARD train on it too
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
   timeout_s: null
@@ -98,7 +101,7 @@ final_eval:               # final-evaluation protocol (evonav.rl.protocol): the 
   human_num: null         # training crowd size (null = recipe's)
   human_nums: [5, 10, 15, 20]   # H evaluated (held-out test manifest)
   episodes: 500           # E test episodes per row and H (the paper's E3; null = eval.episodes)
-  workers: 2              # parallel trainings
+  workers: 8              # parallel trainings (on the recipe's device: stage3.device)
   timeout_s: null
   cache_dir: runs/final_eval   # run cache shared by every final-evaluation stage (outside DVC outs)
   methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's; budget_note: why an entry's train_steps departs from the final budget (generated into its table row label, e.g. "DS-RNN (equal CPU = 100k env-steps)")
@@ -129,12 +132,14 @@ card:                     # CARD baseline; same scaling as eureka; trained with 
   on_few_valid: fail      # no iteration ever scored: fail (refuse, with the reasons) | continue (finish without a winner; final_card says so)
 
 llm:                      # proposer; see docs/llm.md for OpenAI-compatible servers
-  proposer: offline       # offline | openai
+  proposer: openai        # offline | openai: the paper's gpt-oss-120b on a local vLLM server (docs/llm.md); no server: the stages refuse and name llm.proposer: offline
   mode: auto              # record | replay | auto
-  base_url: null
-  model: null
+  base_url: http://127.0.0.1:8000/v1   # vllm serve openai/gpt-oss-120b --port 8000
+  model: openai/gpt-oss-120b
   temperature: 1.0
-  max_tokens: 4096
+  max_tokens: 8192        # gpt-oss reasons before it answers: leave room
+  timeout_s: 600          # per request (s): long answers from a shared server
+  concurrency: 8          # requests in flight (population N = 8)
   max_attempts: 3
   offline_library: expert  # offline proposer: expert (CrowdNav++ terms/constants, labelled offline-expert) | neutral (generic terms, random weights: the no-LLM ablation)
   prices: {}
@@ -151,7 +156,7 @@ proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candida
   stage3: {train_steps: 10000000, eval_episodes: 500, train_seeds: [0, 1]}   # paper default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
   top_k: 3                # top-k preservation for k = 1..top_k
   bootstrap: 2000         # seeded paired resamples of candidates for the 95 % interval of each rho
-  workers: 2              # parallel trainings
+  workers: 8              # parallel trainings (each fidelity on its stage's device)
   cache_dir: runs/proxy_consistency   # trainings + evaluations (outside DVC outs: analysis params do not retrain)
 behaviour:                # trajectories of trained and classical policies on the same held-out test scenarios (stage behaviour)
   setting: null           # null = the first of settings
@@ -173,12 +178,12 @@ llm_comparison:           # the paper's LLM comparison: the EvoNav search once p
   reach_timeout_s: 3      # a server that does not answer GET <base_url>/models in this time is reported "not run"
   baseline: crowdnav      # final_eval.methods key of the reference row
   paper_values: evonav/report/paper_llm_comparison.csv
-  runs:                   # the paper's models; set base_url to your server (docs/llm.md), else the row reports "not run: no server configured"
+  runs:                   # the paper's models; set base_url to your server (docs/llm.md), else the row reports "not run: no server configured" (GPT-OSS-120B: the preset's own server)
     - {label: Llama-3.1-70B, size: 70B, proposer: openai, offline_library: null, base_url: null, model: meta-llama/Llama-3.1-70B-Instruct, temperature: 1.0, transcript: null}
     - {label: GPT-4o-mini, size: Closed, proposer: openai, offline_library: null, base_url: null, model: gpt-4o-mini, temperature: 1.0, transcript: null}
     - {label: Llama-3.1-405B, size: 405B, proposer: openai, offline_library: null, base_url: null, model: meta-llama/Llama-3.1-405B-Instruct, temperature: 1.0, transcript: null}
     - {label: GPT-4o, size: Closed, proposer: openai, offline_library: null, base_url: null, model: gpt-4o, temperature: 1.0, transcript: null}
-    - {label: GPT-OSS-120B, size: 120B, proposer: openai, offline_library: null, base_url: null, model: openai/gpt-oss-120b, temperature: 1.0, transcript: null}
+    - {label: GPT-OSS-120B, size: 120B, proposer: openai, offline_library: null, base_url: http://127.0.0.1:8000/v1, model: openai/gpt-oss-120b, temperature: 1.0, transcript: null}
 
 cost:                     # the paper's cost table (tab:cost_simple) from the recorded accounting of every stage (docs/fidelity.md "Cost")
   settings: null          # settings to tabulate (null = settings)

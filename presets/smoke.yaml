@@ -1,8 +1,11 @@
 # evonav parameters, grouped by stage. This file is the "smoke" preset (whole pipeline in minutes, for tests).
-# Switch preset with:  evonav preset smoke|laptop|paper   (copies presets/<name>.yaml over params.yaml)
+# Switch preset with:  evonav preset smoke|laptop|workstation|paper   (copies presets/<name>.yaml over params.yaml)
 preset: smoke
 seed: 0
 settings: [random]        # the settings the search and final-evaluation stages run in (DVC foreach)
+machine:                  # what this preset is sized for (a 2-core CPU machine, no GPU); read only by `evonav plan` (its hour estimates)
+  cores: 2
+  gpus: 0
 
 sim:                      # evonav.sim.SimConfig overrides on top of each setting's preset (CrowdNav++ values)
   human_num: 20
@@ -135,6 +138,8 @@ llm:                      # proposer; see docs/llm.md for OpenAI-compatible serv
   model: null
   temperature: 1.0
   max_tokens: 4096
+  timeout_s: 120          # per request (s)
+  concurrency: 4          # requests in flight
   max_attempts: 3
   offline_library: expert  # offline proposer: expert (CrowdNav++ terms/constants, labelled offline-expert) | neutral (generic terms, random weights: the no-LLM ablation)
   prices: {}

@@ -267,7 +267,7 @@ def test_offline_designer_answers_are_deterministic_and_valid(tmp_path):
     assert len({c.text for c in follow}) == 3  # the K samples of a refinement differ
 
 
-@pytest.mark.parametrize("name", ["smoke", "laptop", "paper"])
+@pytest.mark.parametrize("name", ["smoke", "laptop", "workstation", "paper"])
 def test_every_preset_builds_both_baselines(name):
     from evonav.params import load_preset
     from evonav.rl.policies import get_policy_config

@@ -172,12 +172,18 @@ def test_config_errors():
         lc.config_from_params({"llm_comparison": {"runs": [{"label": "a b/c"}]}})
     with pytest.raises(ValueError, match="stages"):
         lc.config_from_params({"llm_comparison": {"stages": 4, "runs": []}})
-    for name in ("smoke", "laptop", "paper"):
+    for name in ("smoke", "laptop", "workstation", "paper"):
         cc = lc.config_from_params(load_preset(name))
         assert cc.runs, name
-    paper = lc.config_from_params(load_preset("paper"))
+    p = load_preset("paper")
+    paper = lc.config_from_params(p)
     assert {r.label for r in paper.runs} >= {"GPT-OSS-120B", "Llama-3.1-70B"}
-    assert all(r.llm.get("base_url") is None for r in paper.runs if r.proposer == "openai")
+    # the paper's own model runs on the preset's server; the others wait for a base_url
+    by = {r.label: r for r in paper.runs}
+    assert by["GPT-OSS-120B"].llm.get("base_url") == p["llm"]["base_url"]
+    assert by["GPT-OSS-120B"].llm.get("model") == p["llm"]["model"] == "openai/gpt-oss-120b"
+    assert all(r.llm.get("base_url") is None for r in paper.runs
+               if r.proposer == "openai" and r.label != "GPT-OSS-120B")
 
 
 @pytest.mark.slow  # ~1 min on a busy 2-core machine: real trainings

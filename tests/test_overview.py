@@ -151,7 +151,7 @@ def test_refresh_script_refuses_smoke_unless_asked(tmp_path):
     assert mod.main(["--from", str(tmp_path / "nothing"), "--to", str(dst)]) == 1
 
 
-@pytest.mark.parametrize("name", ["smoke", "laptop", "paper"])
+@pytest.mark.parametrize("name", ["smoke", "laptop", "workstation", "paper"])
 def test_every_preset_builds_the_behaviour_config(name):
     from evonav.stages.behaviour import config_from_params
 

@@ -40,7 +40,7 @@ def test_seeds_must_be_fresh_and_manifest_held_out() -> None:
         ProtocolConfig(train_seeds=(0, 1000), train_steps=1, algo="ppo_laptop", train_human_num=5,
                        human_nums=(5,), episodes=1, search_seeds=(0,))
     # the evaluation manifest is disjoint from every manifest the searches select on
-    for name in ("smoke", "laptop", "paper"):
+    for name in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(name)
         cfg = config_from_params(p)
         assert not set(cfg.train_seeds) & set(search_seeds(p)), name

@@ -223,7 +223,7 @@ def test_stage_missing_input_and_bad_h(tmp_path: Path, monkeypatch, fake_protoco
 def test_every_preset_builds_the_ablation_config() -> None:
     from evonav.rl.protocol import config_from_params
 
-    for name in ("smoke", "laptop", "paper"):
+    for name in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(name)
         a = p["ablation"]
         assert a["human_num"] in config_from_params(p).human_nums, name

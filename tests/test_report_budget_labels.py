@@ -100,17 +100,18 @@ def test_ablation_labels_a_row_trained_at_another_budget() -> None:
     assert "EvoNav (Stage I) (400k env-steps; final budget 800k)" in set(wide["method"])
 
 
-@pytest.mark.parametrize("name", ["smoke", "laptop", "paper"])
+@pytest.mark.parametrize("name", ["smoke", "laptop", "workstation", "paper"])
 def test_presets_state_one_final_budget_and_power(name: str) -> None:
-    """Every learned row at K3 (final_eval.train_steps null) but the laptop's equal-CPU DS-RNN,
-    E = 500 (smoke: a labelled plumbing check), 3 fresh seeds at laptop, 5 at paper."""
+    """Every learned row at K3 (final_eval.train_steps null) but the laptop's and workstation's
+    equal-CPU DS-RNN, E = 500 (smoke: a labelled plumbing check), 3 fresh seeds at laptop, 5 at
+    workstation and paper."""
     p = load_preset(name)
     fe = p["final_eval"]
     assert fe["train_steps"] is None and bl.stated_final_budget(p) == p["stage3"]["train_steps"]
     departs = {k for k, m in fe["methods"].items() if m.get("train_steps")}
-    assert departs == ({"dsrnn"} if name == "laptop" else set())
+    assert departs == ({"dsrnn"} if name in ("laptop", "workstation") else set())
     assert all(fe["methods"][k].get("budget_note") for k in departs)
-    if name == "laptop":
+    if name in ("laptop", "workstation"):
         assert fe["methods"]["dsrnn"]["train_steps"] * 8 == p["stage3"]["train_steps"]
     assert fe["episodes"] == (500 if name != "smoke" else 2)
-    assert len(fe["train_seeds"]) == {"smoke": 2, "laptop": 3, "paper": 5}[name]
+    assert len(fe["train_seeds"]) == {"smoke": 2, "laptop": 3, "workstation": 5, "paper": 5}[name]

@@ -184,7 +184,7 @@ def test_stage_writes_its_artifacts(root, tmp_path):
     assert "paper 36" in md and "Savings" in md
 
 
-@pytest.mark.parametrize("name", ["smoke", "laptop", "paper"])
+@pytest.mark.parametrize("name", ["smoke", "laptop", "workstation", "paper"])
 def test_every_preset_prices_like_the_paper(name):
     from evonav.params import load_preset
 

@@ -290,7 +290,7 @@ def test_stage_needs_two_seeds_per_fidelity(tmp_path: Path, monkeypatch) -> None
 def test_fidelity_config_takes_the_stage_recipe() -> None:
     from evonav.search.fidelity import fidelity_config
 
-    for name in ("smoke", "laptop", "paper"):
+    for name in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(name)
         pc = p["proxy_consistency"]
         c2 = fidelity_config(p, "stage2", **pc["stage2"])

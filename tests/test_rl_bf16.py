@@ -283,7 +283,7 @@ def test_run_keys_and_fingerprints_unchanged_when_off_and_changed_when_on() -> N
 
     assert h(rc.fingerprint()) == "69019d9432cfbea8"
     assert h(RefineConfig(**{**rc.__dict__, "bf16": True}).fingerprint()) != "69019d9432cfbea8"
-    for preset in ("smoke", "laptop", "paper"):
+    for preset in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(preset)
         old = json.loads(json.dumps(p))  # the params as they were before the key existed
         for g in ("stage2", "stage3"):

@@ -257,7 +257,7 @@ def test_default_leaves_run_keys_and_fingerprints_unchanged() -> None:
     rc = RefineConfig(stage="stage3", algo="ppo_paper", policy="crowdnav_paper")
     assert hashlib.sha256(json.dumps(rc.fingerprint(), sort_keys=True).encode()).hexdigest()[:16] \
         == "69019d9432cfbea8"
-    for preset in ("smoke", "laptop", "paper"):
+    for preset in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(preset)
         old = json.loads(json.dumps(p))  # the params as they were before the key existed
         for g in ("stage2", "stage3"):

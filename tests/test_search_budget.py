@@ -59,6 +59,7 @@ def test_per_training_recipe_is_stage3s_times_its_seeds(laptop):
     ("laptop", (3, 2, 1), 5, 4_483_072),   # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 800,768
     ("smoke", (3, 2, 1), 5, 5_696),        # Stage II 2 x 2 x 400 + Stage III 2 x 2 x 1,024
     ("paper", (2, 16, 9), 25, 760_983_040),  # 8 x 16 x 320,000 + 8 x 3 x 3 x 10,000,320
+    ("workstation", (3, 4, 4), 12, 77_127_680),  # 8 x 8 x 80,000 + 4 x 3 x 2 x 3,000,320
 ])
 def test_preset_budgets_are_evonavs_own_schedule(name, eureka_loop, card_its, budget):
     p = load_preset(name)

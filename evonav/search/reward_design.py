@@ -54,7 +54,9 @@ class TrainingConfig:
     speed only, not part of the fingerprint); flat_obs: train on flat observations
     (``stage3.flat_obs``, :mod:`evonav.rl.flatobs`; speed only, not part of the fingerprint);
     bf16: bf16 autocast of the attention extractor (``stage3.bf16``, :mod:`evonav.rl.precision`;
-    changes results: in the fingerprint when true).
+    changes results: in the fingerprint when true); device: torch device of the trainings
+    (``stage3.device`` unless the method's group sets one: cpu | cuda | auto; where trainings
+    run, not part of the fingerprint, as in Stage II / III).
     """
 
     stage: str = "eureka"
@@ -75,6 +77,7 @@ class TrainingConfig:
     flat_obs: bool = False
     bf16: bool = False
     crowd: Any = None
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         from evonav.rl.crowd_schedule import crowd_spec
@@ -83,7 +86,7 @@ class TrainingConfig:
 
     def fingerprint(self) -> dict[str, Any]:
         d = asdict(self)
-        for k in ("workers", "backend", "ray_address", "eval_batch_size", "flat_obs"):
+        for k in ("workers", "backend", "ray_address", "eval_batch_size", "flat_obs", "device"):
             d.pop(k)
         if not self.train_bf16:  # absent when off: fingerprints as before the option
             d.pop("bf16")
@@ -118,7 +121,8 @@ def training_config(params: Mapping[str, Any], stage: str, setting: str) -> Trai
                           eval_batch_size=int((params.get("eval") or {}).get("batch_size")
                                               or EVAL_BATCH_SIZE),
                           flat_obs=bool(s3.get("flat_obs", False)), bf16=_bf16(s3),
-                          crowd=g.get("crowd", s3.get("crowd")))
+                          crowd=g.get("crowd", s3.get("crowd")),
+                          device=str(g.get("device", s3.get("device")) or "cpu"))
 
 
 def _bf16(s3: Mapping[str, Any]) -> bool:
@@ -180,7 +184,7 @@ def train_all(cfg: TrainingConfig, cands: Sequence[tuple[str, str]], round_dir: 
                        algo=cfg.algo, policy=cfg.policy, sim=cfg.sim_dict(),
                        steps=int(cfg.train_steps), seed=int(s),
                        outdir=str(round_dir / cid / f"seed{s}"), flat_obs=bool(cfg.flat_obs),
-                       bf16=cfg.train_bf16, crowd=cfg.crowd)
+                       bf16=cfg.train_bf16, crowd=cfg.crowd, device=cfg.device)
              for cid, src in cands for s in cfg.train_seeds]
     if not tasks:
         return {}

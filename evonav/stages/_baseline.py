@@ -24,6 +24,7 @@ from evonav.search import no_winner
 from evonav.search.budget import Schedule
 from evonav.stages._common import fingerprint, prepare_persistent_folder
 from evonav.stages._errors import NoValidRewardError
+from evonav.stages._reach import require_llm_server
 
 #: Keys of the method's group and of ``stage3`` that do not change results.
 NEUTRAL = ("workers", "backend", "ray_address", "settings", "on_few_valid")
@@ -65,6 +66,7 @@ def run_baseline(params: dict[str, Any], outdir: str | Path, *, stage: str, sett
     on_few = no_winner.check_on_few_valid(params[stage].get("on_few_valid"), stage)
     outdir = Path(outdir)
     with start_run(outdir, stage=stage, params=params) as r:
+        require_llm_server(params, stage)  # a dead server refuses here, before any training
         fp = fingerprint(_result_params(params, stage, setting, schedule.loop if schedule else None),
                          (stage, "stage3", "llm", "seed", "sim", "eval", "_setting"))
         prepare_persistent_folder(outdir, fp, r.log)

@@ -14,6 +14,7 @@ from evonav.rewards.confine import sandbox_record
 from evonav.runrecord import start_run, write_json
 from evonav.search.refine import METRIC_KEYS, RefineConfig, RefineSearch, is_measured
 from evonav.stages._common import fingerprint, load_ranked_population, prepare_persistent_folder
+from evonav.stages._reach import require_llm_server
 
 
 def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
@@ -26,6 +27,7 @@ def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
     ``llm/`` (transcript and token usage), figures, ``metrics.json``."""
     outdir = Path(outdir)
     with start_run(outdir, stage=stage, params=params) as r:
+        require_llm_server(params, stage)  # a dead server refuses here, before any training
         fp = fingerprint(params, (stage, "llm", "seed", "sim", "eval"), [input_path])
         prepare_persistent_folder(outdir, fp, r.log)
         initial = load_ranked_population(input_path, population)

@@ -27,6 +27,7 @@ from evonav.search.score1 import RulesConfig, explain
 from evonav.search.stage1 import Stage1Config, Stage1Search
 from evonav.stages._common import fingerprint, prepare_persistent_folder, with_setting
 from evonav.stages._errors import StageError
+from evonav.stages._reach import require_llm_server
 
 SEARCH_KEYS = ("population", "generations", "elites", "mutation", "crossover", "restart",
                "max_repairs")
@@ -54,6 +55,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
     dataset_dir = Path(s1.get("dataset", "data/trajectories/{setting}").format(setting=params["setting"]))
     setting = params["setting"]
     with start_run(outdir, stage="stage1", params=params) as r:
+        require_llm_server(params, "stage1")  # a dead server refuses here, before any work
         fp = fingerprint(params, ("stage1", "llm", "seed"), [dataset_dir / f"{setting}.meta.json"])
         prepare_persistent_folder(outdir, fp, r.log)
         ds = TrajectoryDataset.load(dataset_dir, setting)
