@@ -303,3 +303,21 @@ def test_cost_smoke_artifacts(smoke_repo):
     for f in ("cost.md", "cost.tex", "cost.png", "cost.pdf"):
         assert (repo / "out/cost" / f).is_file(), f
     assert (repo / "out/cost_metrics.json").is_file()
+
+
+def test_plan_matches_the_recorded_counts(smoke_repo):
+    """`evonav plan --check` on the smoke pipeline: every stage's trainings, env-steps, evaluation
+    episodes and proposer calls, as its costs.csv / tidy.csv / ledgers recorded them, are the
+    plan's; where code can be shared (a Stage II / III version measured before, ablation rows,
+    CARD iterations that fail TPE, the LLM comparison's winners) fewer, never more."""
+    repo, env = smoke_repo
+    r = subprocess.run([sys.executable, "-m", "evonav", "plan", "--check", str(repo), "--json"],
+                       cwd=repo, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = json.loads(r.stdout)["check"]
+    exact = {"eureka", "baselines_learned", "final_evonav", "final_eureka", "final_card",
+             "proxy_consistency"}
+    assert {row["stage"] for row in rows} >= exact | {"stage1", "stage2", "stage3", "card"}
+    for row in rows:
+        ok = ("=",) if row["stage"] in exact or row["quantity"] == "llm_calls" else ("=", "<")
+        assert row["check"] in ok, row

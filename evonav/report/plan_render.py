@@ -69,6 +69,12 @@ def render(params: Mapping[str, Any], plans: Sequence[StagePlan], rates: Rates, 
     lines.append(f"estimated end to end: {_hours(t.wall_h)} h wall ({days:,.1f} days), "
                  f"{_hours(t.cpu_h)} CPU-h, {_hours(t.gpu_h)} GPU-h (stages one after another)")
     lines += ["", "notes:"]
+    if t.gpu_h > 0:
+        lines.append("  GPU-h = the trainings' GPU time added up, as the cost table counts it; "
+                     "`workers` trainings share the one GPU at a time")
+    if (params.get("llm") or {}).get("proposer") == "openai":
+        lines.append("  the LLM server's own GPU time is not in GPU-h; its calls are in the wall "
+                     "hours at the llm_call rate")
     lines += [f"  {p.stage}: {n}" for p in plans for n in p.notes]
     if rates.missing:
         lines.append("  no rate for: " + ", ".join(sorted(rates.missing)) + " (hours shown as ?)")
