@@ -70,17 +70,18 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     """``evonav plan``: what a preset schedules per stage, with estimated hours."""
     from dataclasses import replace
 
-    from evonav.params import load_params, load_preset, preset_path
+    from evonav.params import load_params, load_preset
     from evonav.report.plan import build_plan
     from evonav.report.plan_model import Machine
     from evonav.report.plan_rates import Rates
     from evonav.report.plan_render import as_json, check_table, render
 
-    if args.preset:
-        params, source = load_preset(args.preset), str(preset_path(args.preset).name)
-        source = f"presets/{source}"
-    else:
-        params, source = load_params(args.params), str(args.params)
+    source = f"presets/{args.preset}.yaml" if args.preset else str(args.params)
+    try:
+        params = load_preset(args.preset) if args.preset else load_params(args.params)
+    except (OSError, ValueError) as e:
+        print(f"evonav plan: cannot read {source}: {e}", file=sys.stderr)
+        return 2
     machine = Machine.from_params(params)
     if args.cores is not None:
         machine = replace(machine, cores=args.cores)

@@ -107,22 +107,23 @@ def test_stage1_stage_fails_or_continues_per_param(tmp_path, tiny_dataset):
         assert not (tmp_path / "fail" / "population.json").exists()
         params = _stage_params(srv, tiny_dataset, "continue")
         m2 = stage1.run(params, tmp_path / "cont")
-    pop = json.loads((tmp_path / "cont" / "population.json").read_text())
-    assert [c["id"] for c in pop["candidates"]] == ["s1-g00-seed"]
-    assert m2["best_score1"] == m2["seed_score1"]
-    log = (tmp_path / "cont" / "log.txt").read_text()
-    assert "NO VALID CANDIDATE" in log
-    # Stage II accepts the (valid) seed-only hand-off; the old bug's population it refuses
-    bad = dict(pop)
-    bad["candidates"] = pop["candidates"] + [Individual(
-        id="s1-g01-c01e", generation=1, source="def compute_reward(inst, traj):\n  return x\n",
-        func_name="compute_reward", operation="mutation").to_dict()]
-    bad["candidates"][0] = {**bad["candidates"][0], "failure": {"kind": "invalid_proposal",
-                                                                 "message": "syntax: bad"}}
-    (tmp_path / "bad.json").write_text(json.dumps(bad))
-    params["stage2"].update({"input": str(tmp_path / "bad.json"), "population": 2})
-    with pytest.raises(InvalidHandoffError, match="never ran") as exc:
-        stage2.run(params, tmp_path / "s2")
-    assert "s1-g00-seed failed (invalid_proposal" in str(exc.value)
-    assert "s1-g01-c01e was never measured" in str(exc.value)
-    assert not (tmp_path / "s2" / "checkpoints").exists(), "no training may start"
+        pop = json.loads((tmp_path / "cont" / "population.json").read_text())
+        assert [c["id"] for c in pop["candidates"]] == ["s1-g00-seed"]
+        assert m2["best_score1"] == m2["seed_score1"]
+        log = (tmp_path / "cont" / "log.txt").read_text()
+        assert "NO VALID CANDIDATE" in log
+        # Stage II accepts the (valid) seed-only hand-off; the old bug's population it refuses
+        # (inside the server's block: a dead server is refused at the stage's door first)
+        bad = dict(pop)
+        bad["candidates"] = pop["candidates"] + [Individual(
+            id="s1-g01-c01e", generation=1, source="def compute_reward(inst, traj):\n  return x\n",
+            func_name="compute_reward", operation="mutation").to_dict()]
+        bad["candidates"][0] = {**bad["candidates"][0], "failure": {"kind": "invalid_proposal",
+                                                                     "message": "syntax: bad"}}
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        params["stage2"].update({"input": str(tmp_path / "bad.json"), "population": 2})
+        with pytest.raises(InvalidHandoffError, match="never ran") as exc:
+            stage2.run(params, tmp_path / "s2")
+        assert "s1-g00-seed failed (invalid_proposal" in str(exc.value)
+        assert "s1-g01-c01e was never measured" in str(exc.value)
+        assert not (tmp_path / "s2" / "checkpoints").exists(), "no training may start"

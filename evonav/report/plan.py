@@ -41,10 +41,15 @@ PER_SETTING = ("collect", "stage1", "stage2", "stage3", "eureka", "card", "card_
 # ----------------------------------------------------------------------------- stages
 
 def _attempts(params: Mapping[str, Any]) -> int:
+    """Answers tried per proposal (``llm.max_attempts``)."""
     return int((params.get("llm") or {}).get("max_attempts", 3) or 1)
 
 
 def _stage1(a: Acc, params: Mapping[str, Any]) -> None:
+    """Stage I: no training; (2 references + N + G1 x (N - elites)) candidate scorings on the
+    M x N_traj dataset trajectories; calls: the initial request, then per generation one
+    reflection and one per offspring (max: every offspring repaired ``max_repairs`` times, every
+    answer re-asked ``max_attempts`` times)."""
     s1 = params["stage1"]
     n, g, e = int(s1["population"]), int(s1["generations"]), int(s1.get("elites", 1))
     reps, att = int(s1.get("max_repairs", 2)), _attempts(params)
@@ -74,11 +79,14 @@ def refine(a: Acc, params: Mapping[str, Any], stage: str) -> None:
     calls = pop * (cfg.rounds - 1) + (1 if pop * cfg.rounds > 1 else 0)
     a.llm(calls, calls * _attempts(params))
     a.p.notes.append(f"{pop} x {cfg.rounds} rounds x {seeds} seed(s) x K {cfg.train_steps:,} "
-                     f"({rec.algo}/{rec.policy}, H {rec.human_num}, {rec.device}); versions "
-                     "measured before are not retrained")
+                     f"({rec.name()}/{rec.policy}, H {rec.human_num}, {rec.device}); versions "
+                     "measured before are not retrained"
+                     + ("; crowd schedule: rate at the recipe's H" if cfg.crowd else ""))
 
 
 def _eureka(a: Acc, params: Mapping[str, Any]) -> None:
+    """Eureka: the budget's samples, ``samples`` per iteration (x training seeds trainings, run
+    together), iterations one after another; one request (n samples) per iteration."""
     sch = schedules(params)["Eureka"]
     r, rec = baseline_recipe(params, "eureka", a.machine)
     seeds = len(r["train_seeds"] or [0])
@@ -94,6 +102,9 @@ def _eureka(a: Acc, params: Mapping[str, Any]) -> None:
 
 
 def _card(a: Acc, params: Mapping[str, Any]) -> None:
+    """CARD: one candidate per iteration (x training seeds), iterations one after another, each
+    trained policy rolled out ``bank_episodes`` times; one Coder call per iteration (max:
+    ``max_tries``)."""
     sch = schedules(params)["CARD"]
     r, rec = baseline_recipe(params, "card", a.machine)
     g = dict(params.get("card") or {})
@@ -112,7 +123,7 @@ def _final(a: Acc, params: Mapping[str, Any], keys: Sequence[str], settings: int
     already counted by an earlier stage (``done``) is a cache hit."""
     cfg, methods = final_recipe(params, a.machine)
     dev = resolve_device(cfg.device, a.machine)
-    algo = cfg.algo if isinstance(cfg.algo, str) else "ppo_laptop"
+    algo = cfg.algo
     batch = []
     for k in keys:
         if k in done:
@@ -129,11 +140,13 @@ def _final(a: Acc, params: Mapping[str, Any], keys: Sequence[str], settings: int
 
 
 def _ablation(a: Acc, params: Mapping[str, Any]) -> None:
+    """Ablation: the R1[0] and R2[0] rows retrained by the final protocol (the CrowdNav++ and
+    Full rows are the final stages' runs: cache hits)."""
     rows = list((params.get("ablation") or {}).get("rows") or [])
     cfg, methods = final_recipe(params, a.machine)
     ev = methods["evonav"]
     new = [r for r in rows if r in ("stage1", "stage1_2")]
-    rec = Recipe(cfg.algo if isinstance(cfg.algo, str) else "ppo_laptop", ev.policy,
+    rec = Recipe(cfg.algo, ev.policy,
                  int(cfg.train_human_num), resolve_device(cfg.device, a.machine))
     n = len(new) * len(cfg.train_seeds)
     a.train(n, cfg.steps_for(ev), rec, cfg.workers)
@@ -144,6 +157,8 @@ def _ablation(a: Acc, params: Mapping[str, Any]) -> None:
 
 
 def _proxy(a: Acc, params: Mapping[str, Any]) -> None:
+    """Proxy consistency: the finalists trained unrefined at Stage II and at Stage III fidelity
+    (each x its training seeds), evaluated at the training crowd size."""
     from evonav.search.fidelity import fidelity_config
 
     pc = params["proxy_consistency"]
@@ -153,13 +168,15 @@ def _proxy(a: Acc, params: Mapping[str, Any]) -> None:
         cfg = fidelity_config(params, stage, train_steps=int(b["train_steps"]),
                               train_seeds=b["train_seeds"], eval_episodes=int(b["eval_episodes"]),
                               workers=pc.get("workers"))
-        rec = Recipe(cfg.algo if isinstance(cfg.algo, str) else "ppo_laptop", str(cfg.policy),
+        rec = Recipe(cfg.algo, str(cfg.policy),
                      int(cfg.human_nums[0]), resolve_device(cfg.device, a.machine))
         a.train(n * len(cfg.train_seeds), cfg.train_steps, rec, cfg.workers)
         a.evaluate(n * len(cfg.train_seeds) * cfg.eval_episodes, rec.policy)
 
 
 def _llm_comparison(a: Acc, params: Mapping[str, Any], done: set[str]) -> None:
+    """LLM comparison: per configuration that can run (offline, a transcript, or a base_url),
+    the search stages it asks for and its winner through the final protocol in one setting."""
     g = dict(params.get("llm_comparison") or {})
     k = int(g.get("stages", 1))
     for run in g.get("runs") or []:
@@ -186,6 +203,8 @@ def _llm_comparison(a: Acc, params: Mapping[str, Any], done: set[str]) -> None:
 
 
 def _behaviour(a: Acc, params: Mapping[str, Any]) -> None:
+    """Behaviour: the classical policies scanned on ``scan`` test episodes (the learned ones are
+    read from their recorded final-evaluation episodes)."""
     b = dict(params.get("behaviour") or {})
     fe = dict(params.get("final_eval") or {})
     scan = int(b.get("scan") or fe.get("episodes") or (params.get("eval") or {}).get("episodes", 100))

@@ -37,13 +37,21 @@ class Machine:
 
 @dataclass(frozen=True)
 class Recipe:
-    """How one training runs: algorithm and policy presets, training crowd size, device
-    (``cpu`` | ``cuda``, ``auto`` resolved for the machine)."""
+    """How one training runs: algorithm (a preset name or a dict of fields) and policy presets,
+    training crowd size, device (``cpu`` | ``cuda``, ``auto`` resolved for the machine)."""
 
-    algo: str
+    algo: Any
     policy: str
     human_num: int
     device: str
+
+    def name(self) -> str:
+        """The algorithm's preset name for the rate lookup (a dict: its ``preset``, else ``*``)."""
+        if isinstance(self.algo, str):
+            return self.algo
+        if isinstance(self.algo, Mapping) and self.algo.get("preset"):
+            return str(self.algo["preset"])
+        return "*"
 
 
 @dataclass
@@ -97,10 +105,10 @@ class Acc:
             self.p.trainings += n
             self.p.env_steps += n * k
             if rec.device == "cuda":
-                t = k / self.rates.train_gpu(rec.algo, rec.policy, rec.human_num)
+                t = k / self.rates.train_gpu(rec.name(), rec.policy, rec.human_num)
                 self.gpu_s += n * t
             else:
-                t = k / self.rates.train_cpu(rec.algo, rec.policy, rec.human_num)
+                t = k / self.rates.train_cpu(rec.name(), rec.policy, rec.human_num)
             self.cpu_s += n * t
             times.append((n, t))
         if not times:
@@ -159,8 +167,7 @@ def refine_recipe(params: Mapping[str, Any], stage: str, machine: Machine) -> tu
     from evonav.search import stage2, stage3
 
     cfg = (stage2 if stage == "stage2" else stage3).config_from_params(params)
-    algo = cfg.algo if isinstance(cfg.algo, str) else "ppo_laptop"
-    return cfg, Recipe(algo, str(cfg.policy), int(cfg.human_nums[0]), resolve_device(cfg.device, machine))
+    return cfg, Recipe(cfg.algo, str(cfg.policy), int(cfg.human_nums[0]), resolve_device(cfg.device, machine))
 
 
 def baseline_recipe(params: Mapping[str, Any], stage: str, machine: Machine) -> tuple[dict, Recipe]:
@@ -169,7 +176,7 @@ def baseline_recipe(params: Mapping[str, Any], stage: str, machine: Machine) -> 
 
     s3, g = dict(params.get("stage3") or {}), dict(params.get(stage) or {})
     r = {k: g.get(k, s3.get(k)) for k in (*RECIPE_KEYS, "device")}
-    return r, Recipe(str(r["algo"] or "ppo_laptop"), str(r["policy"] or "crowdnav_laptop"),
+    return r, Recipe(r["algo"] or "ppo_laptop", str(r["policy"] or "crowdnav_laptop"),
                      _h(params, r), resolve_device(r["device"], machine))
 
 
