@@ -15,6 +15,7 @@ from evonav.runrecord import start_run, write_json
 from evonav.search.refine import METRIC_KEYS, RefineConfig, RefineSearch, is_measured
 from evonav.search.uncertainty import ranking_rows, selection_report
 from evonav.stages._common import fingerprint, load_ranked_population, prepare_persistent_folder
+from evonav.stages._reach import require_llm_server
 
 
 def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
@@ -34,6 +35,7 @@ def run_refine_stage(params: dict[str, Any], outdir: str | Path, *, stage: str,
     the default it runs with, and changing the rule starts the stage afresh."""
     outdir = Path(outdir)
     with start_run(outdir, stage=stage, params=params) as r:
+        require_llm_server(params, stage)  # a dead server refuses here, before any training
         resolved = {**params, stage: {**params[stage], **config.rule_params()}}
         fp = fingerprint(resolved, (stage, "llm", "seed", "sim", "eval"), [input_path])
         prepare_persistent_folder(outdir, fp, r.log)
