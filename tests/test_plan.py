@@ -131,8 +131,11 @@ def test_plan_covers_every_dvc_stage(repo_root):
 
 def test_laptop_stage3_matches_the_committed_laptop_run(repo_root):
     """The laptop Stage III the committed run recorded (docs/results/laptop/metrics_stage3_*:
-    2 x 2 trainings of K3 in whole rollouts) is the plan's, per setting."""
-    plans = _by(build_plan(load_preset("laptop")))
+    2 x 2 trainings of K3 in whole rollouts) is the plan's, per setting, for the Stage III recipe
+    that run used (K3 800,000 of ppo_laptop at 5 humans, before issue 25)."""
+    p = load_preset("laptop")
+    p["stage3"].update(train_steps=800_000, algo="ppo_laptop", human_num=5, crowd=None)
+    plans = _by(build_plan(p))
     for s in ("random", "no_random"):
         m = json.loads((repo_root / "docs" / "results" / "laptop" / f"metrics_stage3_{s}.json").read_text())
         assert plans["stage3"].env_steps // 2 == m["env_steps"] == 3_203_072
