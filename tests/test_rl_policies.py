@@ -106,7 +106,7 @@ def test_history_wrapper_resets_on_done() -> None:
     assert infos[0]["terminal_observation"]["robot_history"].shape == (27,)
 
 
-@pytest.mark.parametrize("preset", ["crowdnav_laptop", "crowdnav_laptop_gru", "proxy_a2c"])
+@pytest.mark.parametrize("preset", ["crowdnav_laptop", "crowdnav_laptop_w64", "crowdnav_laptop_gru", "proxy_a2c"])
 def test_sb3_learn_runs(preset: str, tmp_path) -> None:
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import A2C, PPO

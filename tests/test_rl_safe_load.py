@@ -20,7 +20,8 @@ from tests.rl_fakes import FakeCrowdVecEnv
 
 TINY = {"a2c": {"preset": "a2c_proxy", "num_envs": 2},
         "ppo": {"preset": "ppo_laptop", "num_envs": 2, "n_steps": 8, "n_minibatches": 2, "n_epochs": 1}}
-POLICIES = {"proxy_a2c": "a2c", "crowdnav_laptop": "ppo", "crowdnav_laptop_gru": "ppo"}
+POLICIES = {"proxy_a2c": "a2c", "crowdnav_laptop": "ppo", "crowdnav_laptop_w64": "ppo",
+            "crowdnav_laptop_gru": "ppo"}
 
 
 class Evil:
@@ -37,7 +38,8 @@ def _sb3_class(name: str):
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import A2C, PPO
 
-    return {"proxy_a2c": A2C, "crowdnav_laptop": PPO, "crowdnav_laptop_gru": RecurrentPPO}[name]
+    return {"proxy_a2c": A2C, "crowdnav_laptop": PPO, "crowdnav_laptop_w64": PPO,
+            "crowdnav_laptop_gru": RecurrentPPO}[name]
 
 
 @pytest.fixture(scope="module")

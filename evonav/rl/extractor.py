@@ -70,6 +70,10 @@ PAPER_WIDTHS = ExtractorWidths()
 #: 64, benchmarks/training_throughput.py).
 LAPTOP_WIDTHS = ExtractorWidths(robot_dim=32, hh_hidden=32, attn_dim=32, n_heads=2,
                                 spatial_dim=32, rh_dim=16, core_in=32, goal_relative=True)
+#: Laptop widths doubled (64; relation-head 32): issue 25's 20-human runs learn faster per env-step
+#: and per CPU-second with it (benchmarks/crowd_recipe.py, row curr_e1_w64).
+LAPTOP64_WIDTHS = ExtractorWidths(robot_dim=64, hh_hidden=64, attn_dim=64, n_heads=2,
+                                  spatial_dim=64, rh_dim=32, core_in=64, goal_relative=True)
 #: Stage II proxy: no human-human attention, tiny widths.
 PROXY_WIDTHS = ExtractorWidths(robot_dim=32, hh_hidden=32, attn_dim=32, n_heads=1,
                                spatial_dim=32, rh_dim=16, core_in=32, hh_attention=False,
@@ -264,4 +268,5 @@ class CrowdAttnExtractor(BaseFeaturesExtractor):
 
 
 __all__ = ["REQUIRED_KEYS", "ROBOT_FEATURES", "HISTORY_KEY", "MIN_SOFTMAX_KEYS", "ExtractorWidths",
-           "PAPER_WIDTHS", "LAPTOP_WIDTHS", "PROXY_WIDTHS", "CrowdAttnExtractor"]
+           "PAPER_WIDTHS", "LAPTOP_WIDTHS", "LAPTOP64_WIDTHS", "PROXY_WIDTHS",
+           "CrowdAttnExtractor"]

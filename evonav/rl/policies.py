@@ -39,9 +39,9 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from torch import nn
 
-from evonav.rl.extractor import (HISTORY_KEY, LAPTOP_WIDTHS, MIN_SOFTMAX_KEYS, PAPER_WIDTHS,
-                                 PROXY_WIDTHS, REQUIRED_KEYS, ROBOT_FEATURES, CrowdAttnExtractor,
-                                 ExtractorWidths, _check_obs_space)
+from evonav.rl.extractor import (HISTORY_KEY, LAPTOP64_WIDTHS, LAPTOP_WIDTHS, MIN_SOFTMAX_KEYS,
+                                 PAPER_WIDTHS, PROXY_WIDTHS, REQUIRED_KEYS, ROBOT_FEATURES,
+                                 CrowdAttnExtractor, ExtractorWidths, _check_obs_space)
 
 Recurrence = Literal["none", "framestack", "gru", "srnn"]
 Algo = Literal["ppo", "a2c"]
@@ -129,6 +129,9 @@ POLICY_PRESETS: dict[str, PolicyConfig] = {
     "crowdnav_paper_ff": PolicyConfig(name="crowdnav_paper_ff", recurrence="framestack"),
     "crowdnav_laptop": PolicyConfig(name="crowdnav_laptop", widths=LAPTOP_WIDTHS,
                                     recurrence="framestack", rnn_hidden=64, net_arch=(64, 64)),
+    "crowdnav_laptop_w64": PolicyConfig(name="crowdnav_laptop_w64", widths=LAPTOP64_WIDTHS,
+                                        recurrence="framestack", rnn_hidden=64,
+                                        net_arch=(64, 64)),
     "crowdnav_laptop_gru": PolicyConfig(name="crowdnav_laptop_gru", widths=LAPTOP_WIDTHS,
                                         recurrence="gru", rnn_hidden=64, net_arch=(64, 64)),
     "proxy_a2c": PolicyConfig(name="proxy_a2c", algo="a2c", widths=PROXY_WIDTHS,
