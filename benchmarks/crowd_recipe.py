@@ -87,11 +87,15 @@ ROWS: dict[str, tuple[dict[str, Any], str | None, str]] = {
     "curr_e1_w64": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1},
                     "0:5;600000:10;1200000:20",
                     "curriculum 5 -> 10 -> 20, 1 epoch of minibatch 256, network width 64"),
+    "w64_k2m": ({"num_envs": 128, "n_steps": 16, "n_minibatches": 8, "n_epochs": 1},
+                "0:5;20%:10;40%:20",
+                "curr_e1_w64 trained for 2M env-steps (run with --steps 2000000): phases at 20 % / 40 %"),
 }
 
 #: rows trained with another network than ``crowdnav_laptop``: a policy preset name, or fields
 #: of ``crowdnav_laptop`` overridden
 POLICIES: dict[str, str | dict[str, Any]] = {
+    "w64_k2m": "crowdnav_laptop_w64",
     "dsrnn_e1": "dsrnn_laptop",
     "dsrnn_e2": "dsrnn_laptop",
     "curr_e1_w64": {"name": "crowdnav_laptop_w64",
