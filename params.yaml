@@ -28,7 +28,7 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
 
 search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
   budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
-  budget_env_steps: 13281280   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 8 x 4 x 1 x 40,000 + Stage III 2 x 2 x 1 x 3,000,320 (K3 in whole PPO rollouts of 2,048) (null = that schedule); gives Eureka 4 samples (2 + 2), CARD 4 iterations
+  budget_env_steps: 9283584   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 8 x 4 x 1 x 40,000 + Stage III 2 x 2 x 1 x 2,000,896 (K3 in whole PPO rollouts of 2,048) (null = that schedule); gives Eureka 4 samples (2 + 2), CARD 4 iterations
 
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all
@@ -81,9 +81,9 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   input: out/stage2/{setting}/population.json
   population: 2
   rounds: 2               # G3
-  train_steps: 3000000    # K3 (issue 25: the 20-human recipe reaches SR ~0.7 at 20 humans by 3M)
+  train_steps: 2000000    # K3 (issue 25: the 20-human recipe reaches SR 0.78 +- 0.02 at 20 humans by 2M, 3 seeds)
   algo: ppo_crowd_e1      # 128 envs x 16 steps, 1 epoch of 8 minibatches of 256 (docs/fidelity.md "Training at 20 humans")
-  policy: crowdnav_laptop
+  policy: crowdnav_laptop_w64   # the laptop network at width 64 (learns faster per env-step and per CPU-second than width 32 at 20 humans)
   human_num: 20           # crowd size of the evaluation that drives refinement and R3 (and of training without a crowd schedule; null = eval.human_num)
   crowd: "0:5;20%:10;40%:20"   # training crowd curriculum: 5 humans, 10 from 20 % of the env-steps, 20 from 40 % (null = every env at human_num)
   train_seeds: [0]
@@ -115,7 +115,7 @@ final_eval:               # final-evaluation protocol (evonav.rl.protocol): the 
   cache_dir: runs/final_eval   # run cache shared by every final-evaluation stage (outside DVC outs)
   methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's; budget_note: why an entry's train_steps departs from the final budget (generated into its table row label, e.g. "DS-RNN (equal CPU = 100k env-steps)")
     crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null, budget_note: null}
-    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: 560000, budget_note: equal CPU}   # K/5.3 of the final budget K3 = 3,000,000: ~ the CPU time of CrowdNav++ at K (5.3x per env-step at 20 humans with ppo_crowd_e1, benchmarks/results/recipe_throughput.txt; docs/fidelity.md "DS-RNN")
+    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: 490000, budget_note: equal CPU}   # K/4.1 of the final budget K3 = 2,000,000: ~ the CPU time of CrowdNav++ at K (4.1x per env-step at 20 humans against crowdnav_laptop_w64 with ppo_crowd_e1, benchmarks/results/recipe_throughput.txt; docs/fidelity.md "DS-RNN")
     evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}
     eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}   # stage final_eureka
     card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}         # stage final_card
@@ -162,7 +162,7 @@ proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candida
   finalists: 8            # top candidates of R1 (Stage I ranking)
   select: top             # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top)
   stage2: {train_steps: 40000, eval_episodes: 50, train_seeds: [0, 1]}   # laptop default = stage2's own K2 and E2 (algo/policy/human_num/horizon: stage2's)
-  stage3: {train_steps: 3000000, eval_episodes: 100, train_seeds: [0, 1]}   # laptop default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
+  stage3: {train_steps: 2000000, eval_episodes: 100, train_seeds: [0, 1]}   # laptop default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
   top_k: 3                # top-k preservation for k = 1..top_k
   bootstrap: 2000         # seeded paired resamples of candidates for the 95 % interval of each rho
   workers: 2              # parallel trainings

@@ -83,7 +83,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   rounds: 2               # G3
   train_steps: 6144       # K3 (3 rollouts of the laptop recipe's 128 x 16)
   algo: ppo_crowd_e1      # the laptop recipe (3 updates of 2048 env-steps: the curriculum switches twice)
-  policy: crowdnav_laptop
+  policy: crowdnav_laptop_w64   # the laptop network at width 64 (docs/fidelity.md "Training at 20 humans")
   human_num: 20           # crowd size of the evaluation that drives refinement and R3 (and of training without a crowd schedule; null = eval.human_num)
   crowd: "0:5;20%:10;40%:20"   # the laptop curriculum (phase starts as shares of each training)
   train_seeds: [0]

@@ -84,7 +84,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   rounds: 3               # G3 (the paper's)
   train_steps: 3000000    # K3 (laptop 3,000,000, paper 10,000,000); algo / policy / human_num / crowd: the laptop's 20-human recipe
   algo: ppo_crowd_e1      # 128 envs x 16 steps, 1 epoch of 8 minibatches of 256 (docs/fidelity.md "Training at 20 humans")
-  policy: crowdnav_laptop
+  policy: crowdnav_laptop_w64   # the laptop network at width 64 (docs/fidelity.md "Training at 20 humans")
   human_num: 20           # crowd size of the evaluation that drives refinement and R3 (and of training without a crowd schedule; null = eval.human_num)
   crowd: "0:5;20%:10;40%:20"   # training crowd curriculum: 5 humans, 10 from 20 % of the env-steps, 20 from 40 % (null = every env at human_num)
   train_seeds: [0, 1]
@@ -116,7 +116,7 @@ final_eval:               # final-evaluation protocol (evonav.rl.protocol): the 
   cache_dir: runs/final_eval   # run cache shared by every final-evaluation stage (outside DVC outs)
   methods:                # key -> row; reward builtin:<name> or file:<path with {setting}>; policy null = recipe's; budget_note: why an entry's train_steps departs from the final budget (generated into its table row label, e.g. "DS-RNN (equal CPU = 100k env-steps)")
     crowdnav: {label: CrowdNav++, reward: "builtin:crowdnav", policy: null, train_steps: null, budget_note: null}
-    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: 560000, budget_note: equal CPU}   # K/5.3 of the final budget K3 = 3,000,000: ~ the CPU time of CrowdNav++ at K (5.3x per env-step at 20 humans with ppo_crowd_e1; docs/fidelity.md "DS-RNN")
+    dsrnn: {label: DS-RNN, reward: "builtin:crowdnav_nopred", policy: dsrnn_laptop, train_steps: 730000, budget_note: equal CPU}   # K/4.1 of the final budget K3 = 3,000,000: ~ the CPU time of CrowdNav++ at K (4.1x per env-step at 20 humans against crowdnav_laptop_w64 with ppo_crowd_e1, benchmarks/results/recipe_throughput.txt; docs/fidelity.md "DS-RNN")
     evonav: {label: EvoNav, reward: "file:out/stage3/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}
     eureka: {label: Eureka, reward: "file:out/eureka/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}   # stage final_eureka
     card: {label: CARD, reward: "file:out/card/{setting}/best/reward.py", policy: null, train_steps: null, budget_note: null}         # stage final_card

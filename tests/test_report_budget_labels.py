@@ -111,8 +111,9 @@ def test_presets_state_one_final_budget_and_power(name: str) -> None:
     departs = {k for k, m in fe["methods"].items() if m.get("train_steps")}
     assert departs == ({"dsrnn"} if name in ("laptop", "workstation") else set())
     assert all(fe["methods"][k].get("budget_note") for k in departs)
-    if name in ("laptop", "workstation"):  # equal CPU: DS-RNN costs 5.3x per env-step at 20 humans (ppo_crowd_e1)
+    if name in ("laptop", "workstation"):  # equal CPU: DS-RNN costs 4.1x per env-step at 20 humans
         k_ds, k3 = fe["methods"]["dsrnn"]["train_steps"], p["stage3"]["train_steps"]
-        assert 5.0 <= k3 / k_ds <= 5.6 and p["stage3"]["algo"] == "ppo_crowd_e1"
+        assert 3.9 <= k3 / k_ds <= 4.3 and p["stage3"]["algo"] == "ppo_crowd_e1"
+        assert p["stage3"]["policy"] == "crowdnav_laptop_w64"  # the network the 4.1x was measured against
     assert fe["episodes"] == (500 if name != "smoke" else 2)
     assert len(fe["train_seeds"]) == {"smoke": 2, "laptop": 3, "workstation": 5, "paper": 5}[name]

@@ -62,7 +62,7 @@ def test_per_training_recipe_is_stage3s_times_its_seeds(laptop):
 
 
 @pytest.mark.parametrize("name, eureka_loop, card_its, budget", [
-    ("laptop", (2, 2, 2), 4, 13_281_280),  # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 3,000,320
+    ("laptop", (2, 2, 2), 4, 9_283_584),   # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 2,000,896
     ("smoke", (2, 2, 2), 4, 26_176),       # Stage II 2 x 2 x 400 + Stage III 2 x 2 x 6,144
     ("paper", (2, 16, 9), 25, 760_983_040),  # 8 x 16 x 320,000 + 8 x 3 x 3 x 10,000,320
     ("workstation", (3, 4, 4), 12, 77_127_680),  # 8 x 8 x 80,000 + 4 x 3 x 2 x 3,000,320

@@ -90,8 +90,9 @@ class AlgoConfig:
 #: "ppo_laptop_v0" = the laptop recipe before issue 11 (no reward scaling, timeouts terminal);
 #: "ppo_crowd" = ppo_laptop with 128 envs x 16 steps and 8 minibatches (issue 25, docs/fidelity.md
 #: "Training at 20 humans"); "ppo_crowd_e1" = ppo_crowd with 1 epoch (8 minibatches of 256), the
-#: laptop preset's 20-human recipe (with the crowd curriculum of params stage3.crowd; SR 0.74 +- 0.03
-#: at 20 humans after 3M env-steps, 3 seeds); "ppo_crowd_e2" = 2 epochs of minibatch 512 (0.73 +- 0.07,
+#: laptop preset's 20-human recipe (with the crowd curriculum of params stage3.crowd and the width-64
+#: network crowdnav_laptop_w64: SR 0.78 +- 0.02 at 20 humans after 2M env-steps, 3 seeds; width 32:
+#: 0.74 +- 0.03 after 3M); "ppo_crowd_e2" = 2 epochs of minibatch 512 (width 32: 0.73 +- 0.07 after 3M,
 #: 1.3x slower); "a2c_proxy" = SB3's A2C defaults (RMSprop lr 7e-4, n_steps 5) on 8 envs.
 ALGO_PRESETS: dict[str, AlgoConfig] = {
     "ppo_paper": AlgoConfig(),
