@@ -281,8 +281,16 @@ def test_run_keys_and_fingerprints_unchanged_when_off_and_changed_when_on() -> N
     def h(d) -> str:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
-    assert h(rc.fingerprint()) == "69019d9432cfbea8"
-    assert h(RefineConfig(**{**rc.__dict__, "bf16": True}).fingerprint()) != "69019d9432cfbea8"
+    # issue 27 put the keep rule and Stage II's outcome horizon in the fingerprint on purpose (they
+    # change search results); without those keys it is the pin from before the bf16 option
+    new27 = ("keep_rule", "keep_z", "keep_seed_sd", "outcome_horizon")
+
+    def pre27(d: dict) -> dict:
+        assert set(new27) <= set(d)
+        return {k: v for k, v in d.items() if k not in new27}
+
+    assert h(pre27(rc.fingerprint())) == "69019d9432cfbea8"
+    assert h(pre27(RefineConfig(**{**rc.__dict__, "bf16": True}).fingerprint())) != "69019d9432cfbea8"
     for preset in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(preset)
         old = json.loads(json.dumps(p))  # the params as they were before the key existed

@@ -255,7 +255,13 @@ def test_default_leaves_run_keys_and_fingerprints_unchanged() -> None:
     flat_t = TrainTask(**{**t.__dict__, "flat_obs": True})
     assert flat_t.fingerprint() != t.fingerprint() and flat_t.train_kwargs()["flat_obs"] is True
     rc = RefineConfig(stage="stage3", algo="ppo_paper", policy="crowdnav_paper")
-    assert hashlib.sha256(json.dumps(rc.fingerprint(), sort_keys=True).encode()).hexdigest()[:16] \
+    # issue 27 put the keep rule and Stage II's outcome horizon in the fingerprint on purpose (they
+    # change search results); without those keys it is the pin from before the flat_obs option
+    new27 = ("keep_rule", "keep_z", "keep_seed_sd", "outcome_horizon")
+    fp = rc.fingerprint()
+    assert set(new27) <= set(fp)
+    pre27 = {k: v for k, v in fp.items() if k not in new27}
+    assert hashlib.sha256(json.dumps(pre27, sort_keys=True).encode()).hexdigest()[:16] \
         == "69019d9432cfbea8"
     for preset in ("smoke", "laptop", "workstation", "paper"):
         p = load_preset(preset)
