@@ -192,6 +192,8 @@ def test_crowd_reaches_every_training_config_and_changes_keys_only_when_set() ->
         TrainTask(**{**t.__dict__, "crowd": "0:5;0:20"})
 
     p = load_preset("laptop")
+    assert p["stage3"]["crowd"] and p["final_eval"]["crowd"] is None  # the laptop default (issue 25)
+    p["stage3"]["crowd"] = None  # unset: keys as before the option
     m = Method("crowdnav", "CrowdNav++", "builtin:crowdnav", "crowdnav_laptop")
     base = config_from_params(p)
     assert base.train_crowd is None and "train_crowd" not in base.recipe(m)
