@@ -143,28 +143,28 @@ def test_resumed_curriculum_continues_in_its_phase(tmp_path) -> None:
     assert probe.seen and all(set(hs) == {20} for _, hs in probe.seen)
 
 
+#: a tiny PPO for the train_candidate tests: updates of 128 env-steps
+TINY_ALGO = {"preset": "ppo_laptop", "num_envs": 4, "n_steps": 32, "n_epochs": 1, "n_minibatches": 2}
+
+
 def test_train_candidate_records_the_schedule(tmp_path) -> None:
     from evonav.rl.train import train_candidate
     from tests.rl_fakes import fake_env_factory
 
-    algo = {"preset": "ppo_laptop", "num_envs": 4, "n_steps": 32, "n_epochs": 1,
-            "n_minibatches": 2}
-    r = train_candidate("crowdnav", algo, "crowdnav_laptop", SimConfig(human_num=5), 384, 0,
+    r = train_candidate("crowdnav", TINY_ALGO, "crowdnav_laptop", SimConfig(human_num=5), 384, 0,
                         tmp_path, log_formats=(), save_model=False, crowd="0:5;256:20")
     assert r.ok, r.failure
     assert r.extra["crowd"] == parse_schedule("0:5;256:20").to_spec()
     assert r.extra["crowd_switches"] == [[256, 1]]
     with pytest.raises(ValueError, match="crowd"):
-        train_candidate("crowdnav", algo, "crowdnav_laptop", None, 64, 0, tmp_path / "x",
+        train_candidate("crowdnav", TINY_ALGO, "crowdnav_laptop", None, 64, 0, tmp_path / "x",
                         env_factory=fake_env_factory, crowd="0:5")
 
 
 def test_train_candidate_resolves_a_relative_schedule_for_its_length(tmp_path) -> None:
     from evonav.rl.train import train_candidate
 
-    algo = {"preset": "ppo_laptop", "num_envs": 4, "n_steps": 32, "n_epochs": 1,
-            "n_minibatches": 2}
-    r = train_candidate("crowdnav", algo, "crowdnav_laptop", SimConfig(human_num=5), 512, 0,
+    r = train_candidate("crowdnav", TINY_ALGO, "crowdnav_laptop", SimConfig(human_num=5), 512, 0,
                         tmp_path, log_formats=(), save_model=False, crowd="0:5;50%:20")
     assert r.ok, r.failure
     assert r.extra["crowd"] == parse_schedule("0:5;50%:20").to_spec()  # as given (run keys)

@@ -134,6 +134,7 @@ def curriculum_callback(schedule: CrowdSchedule) -> Any:
     class CrowdCurriculumCallback(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
+            self.schedule = schedule  # the (absolute) schedule it switches by
             self.switches: list[tuple[int, int]] = []
 
         def _sync(self) -> None:
@@ -176,9 +177,7 @@ def crowd_setup(crowd: Any, factory: Any, custom_factory: bool,
     def mixed_factory(sim_cfg: Any, num_envs: int, reward: Any, seed: int) -> MixedCrowdVecEnv:
         return MixedCrowdVecEnv(sim_cfg, num_envs, reward, seed, sched)
 
-    cb = curriculum_callback(sched)
-    cb.schedule = sched
-    return mixed_factory, cb, given.to_spec()
+    return mixed_factory, curriculum_callback(sched), given.to_spec()
 
 
 __all__ = ["crowd_spec", "crowd_setup", "CrowdPhase", "CrowdSchedule", "parse_schedule", "group_seed", "MixedCrowdVecEnv",
