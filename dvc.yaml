@@ -529,6 +529,7 @@ stages:
       - out/ablation
       - out/proxy_consistency
       - out/llm_comparison
+      - out/replication_table
       - out/cost
       - out/card_trainall
     params:
@@ -628,6 +629,80 @@ stages:
           persist: true
     metrics:
       - out/llm_comparison_metrics.json:
+          cache: false
+
+  # Search-level replication (issue 26): one entry per reward-design method (each runs alone); every
+  # replicated search folder is persistent, the final trainings share final_eval's run cache.
+  replication:
+    foreach: ${replication.methods}
+    do:
+      cmd: mkdir -p out/replication/${item} && papermill --engine evonav --log-level WARNING notebooks/replication.ipynb
+        out/replication/${item}/replication.ipynb -p params_path params.yaml -p outdir out/replication/${item}
+        -p method ${item} && cp out/replication/${item}/metrics.json out/replication_${item}_metrics.json
+      deps:
+        - notebooks/replication.ipynb
+        - evonav/stages/replication.py
+        - evonav/stages/stage1.py
+        - evonav/stages/stage2.py
+        - evonav/stages/stage3.py
+        - evonav/stages/_refine.py
+        - evonav/stages/eureka.py
+        - evonav/stages/card.py
+        - evonav/stages/_baseline.py
+        - evonav/stages/_reach.py
+        - evonav/search
+        - evonav/rl
+        - evonav/sim
+        - evonav/rewards
+        - evonav/llm
+        - evonav/prompts
+        - data/trajectories
+      params:
+        - preset
+        - seed
+        - settings
+        - sandbox
+        - sim
+        - eval
+        - search
+        - stage1
+        - stage2
+        - stage3
+        - eureka
+        - card
+        - llm
+        - final_eval
+        - table_main.human_num
+        - replication
+      outs:
+        - out/replication/${item}:
+            persist: true
+      metrics:
+        - out/replication_${item}_metrics.json:
+            cache: false
+
+  replication_table:
+    cmd: mkdir -p out/replication_table && papermill --engine evonav --log-level WARNING notebooks/replication_table.ipynb
+      out/replication_table/replication_table.ipynb -p params_path params.yaml -p outdir out/replication_table
+      && cp out/replication_table/metrics.json out/replication_table_metrics.json
+    deps:
+      - notebooks/replication_table.ipynb
+      - evonav/stages/replication_table.py
+      - evonav/report/replication.py
+      - out/replication
+      - out/final_evonav
+      - out/final_eureka
+      - out/final_card
+    params:
+      - preset
+      - settings
+      - final_eval
+      - table_main.human_num
+      - replication
+    outs:
+      - out/replication_table
+    metrics:
+      - out/replication_table_metrics.json:
           cache: false
 
   # The paper's cost table from the recorded accounting of every search and final stage.

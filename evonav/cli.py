@@ -37,7 +37,9 @@ def _cmd_stage(args: argparse.Namespace) -> int:
     from evonav.stages._errors import StageError
 
     try:
-        if args.setting:
+        if args.method:
+            module.run(params, outdir, method=args.method)
+        elif args.setting:
             module.run(params, outdir, setting=args.setting)
         else:
             module.run(params, outdir)
@@ -137,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setting", default=None,
                    help="random | no_random, for the per-setting stages (default: the first of "
                         "params 'settings')")
+    p.add_argument("--method", default=None,
+                   help="evonav | eureka | card, for the per-method stage replication (default: "
+                        "the first of params replication.methods)")
     p.add_argument("--traceback", action="store_true",
                    help="show the Python traceback of a stage that stops with a stated reason")
     p.set_defaults(func=_cmd_stage)

@@ -302,6 +302,31 @@ SPECS: dict[str, dict] = {
             "from IPython.display import Image\nImage(filename=result['files']['figure'])",
         ],
     },
+    "replication": {
+        "per_method": True,
+        "title": "Search-level replication of one reward-design method",
+        "text": "The method's whole search (EvoNav: Stages I-III; Eureka; CARD) again with each search "
+                "seed of `replication.search_seeds`, in `replication.setting`; each winner retrained once "
+                "(one fresh training seed) and evaluated on the held-out test manifest by the final "
+                "protocol. `replication.csv` has one row per search seed: status, winner, what the "
+                "search spent, and the final metrics at the table's H.",
+        "show": [
+            "import pandas as pd\nrows = pd.read_csv(result['table'])\n"
+            "rows[[c for c in ('search_seed', 'status', 'reason', 'winner_id', 'search_env_steps', "
+            "'search_train_cpu_s', 'train_seed', 'SR', 'CR', 'TR') if c in rows]]",
+            "result['metrics']",
+        ],
+    },
+    "replication_table": {
+        "title": "Search-level replication: spread over search seeds beside spread over training seeds",
+        "text": "For each reward-design method, SR / CR / TR over the replicated searches (one training "
+                "seed each) beside the main table's one search over its fresh training seeds, same "
+                "setting, H and held-out protocol. A spread of one value is written n/a.",
+        "show": [
+            "from IPython.display import Markdown\nMarkdown(open(result['files']['md']).read())",
+            "from IPython.display import Image\nImage(filename=result['files']['figure'])",
+        ],
+    },
 }
 
 
@@ -315,12 +340,15 @@ def build(name: str, spec: dict) -> nbformat.NotebookNode:
                           f"The same work runs without Jupyter as `evonav stage {name}`."),
         new_code_cell(f'params_path = "params.yaml"\noutdir = "out/{name}"'
                       + ("\nsetting = None  # random | no_random (None: the first of params 'settings')"
-                         if spec.get("per_setting") else "")),
+                         if spec.get("per_setting") else "")
+                      + ("\nmethod = None  # evonav | eureka | card (None: the first of params "
+                         "replication.methods)" if spec.get("per_method") else "")),
         new_code_cell(
             "from evonav.params import load_params\n"
             f"from evonav.stages import {name} as stage\n\n"
             "params = load_params(params_path)\n"
             + ("result = stage.run(params, outdir, setting=setting)" if spec.get("per_setting")
+               else "result = stage.run(params, outdir, method=method)" if spec.get("per_method")
                else "result = stage.run(params, outdir)")
         ),
     ]

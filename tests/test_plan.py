@@ -15,7 +15,7 @@ import yaml
 
 from evonav.cli import main
 from evonav.params import PRESETS, load_preset
-from evonav.report.plan import PER_SETTING, STAGES, build_plan, total
+from evonav.report.plan import PER_METHOD, PER_SETTING, STAGES, build_plan, total
 from evonav.report.plan_check import compare, recorded
 from evonav.report.plan_model import Machine
 from evonav.report.plan_rates import RATES_FILE, Rates
@@ -127,6 +127,8 @@ def test_plan_covers_every_dvc_stage(repo_root):
     st = yaml.safe_load((repo_root / "dvc.yaml").read_text())["stages"]
     assert set(STAGES) == set(st)
     assert set(PER_SETTING) == {k for k, v in st.items() if v.get("foreach") == "${settings}"}
+    assert set(PER_METHOD) == {k for k, v in st.items()
+                               if v.get("foreach") == "${replication.methods}"}
 
 
 def test_laptop_stage3_matches_the_committed_laptop_run(repo_root):

@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _write_method(root: Path, key: str, label: str, p_success: np.ndarray,
                   seeds=(1000, 1001, 1002), setting: str = "random", H: int = 20, rng=None,
-                  collide_rest: bool = True):
+                  collide_rest: bool = True, flat: bool = False):
     """A final-evaluation stage's tidy.csv and its runs' eval/episodes.csv (``seed`` =
     scenario), outcomes drawn per scenario with ``p_success`` (clipped)."""
     rng = rng or np.random.default_rng(sum(map(ord, label)))
@@ -33,8 +33,9 @@ def _write_method(root: Path, key: str, label: str, p_success: np.ndarray,
                                                        np.where(coll, "collision", "timeout")),
                            "success": succ, "collision": coll, "timeout": ~succ & ~coll,
                            "train_seed": s, "method": key})
-        (root / folder / "eval").mkdir(parents=True, exist_ok=True)
-        ep.to_csv(root / folder / "eval" / "episodes.csv", index=False)
+        where = root / folder if flat else root / folder / "eval"  # flat: as the protocol publishes
+        where.mkdir(parents=True, exist_ok=True)
+        ep.to_csv(where / "episodes.csv", index=False)
         rows.append({"method": key, "label": label, "setting": setting, "H": H, "train_seed": s,
                      "ok": True, "SR": succ.mean(), "CR": coll.mean(),
                      "TR": (~succ & ~coll).mean(), "episodes": len(p_success),
@@ -103,6 +104,31 @@ def test_missing_episode_tables_fall_back_to_counts(tmp_path):
     assert not data.paired and "unpaired bootstrap from the per-seed counts" in block
     assert data.rate("EvoNav", "random", 20, "SR") == pytest.approx(
         pd.read_csv(files[0])["SR"].mean())
+
+
+def test_published_run_folders_and_snapshots_are_paired(tmp_path):
+    """The protocol publishes a run's episodes.csv flat in its run folder; a committed snapshot
+    (scripts/snapshot_results.py) keeps them in episodes.csv.gz: both read paired, same block."""
+    import importlib.util
+
+    base = np.random.default_rng(5).uniform(0.3, 0.7, 120)
+    rng = np.random.default_rng(6)
+    files = [_write_method(tmp_path, "evonav", "EvoNav", base + 0.1, rng=rng, flat=True),
+             _write_method(tmp_path, "crowdnav", "CrowdNav++", base, rng=rng, flat=True)]
+    data, block = _block(tmp_path, files)
+    assert data.paired
+    spec = importlib.util.spec_from_file_location("snap", REPO / "scripts/snapshot_results.py")
+    snap = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(snap)
+    (tmp_path / "out/baselines_learned").mkdir(parents=True)  # where the CrowdNav++ rows live
+    (tmp_path / "out/baselines_learned/tidy.csv").write_bytes(files[1].read_bytes())
+    dst = tmp_path / "snapshot"
+    copied = snap.snapshot(tmp_path, dst, ["random"])
+    assert "episodes.csv.gz" in copied and "tidy_final_evonav_random.csv" in copied
+    sdata = C.load_snapshot(dst)
+    assert sdata.paired and len(sdata.rows) == len(data.rows)
+    assert C.render(sdata, ["random"], [20], reps=3000).split("resamples")[1] == \
+        block.split("resamples")[1]
 
 
 def test_update_readme_replaces_only_the_block(tmp_path):

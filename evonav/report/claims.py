@@ -131,7 +131,9 @@ def _episodes(root: Path, tidy: pd.DataFrame, classical_episodes: Path | None
     """Per-episode rows behind every tidy run (None when one is missing)."""
     frames = []
     for folder, g in tidy.drop_duplicates("run_folder").groupby("run_folder", sort=True):
-        p = root / str(folder) / "eval" / "episodes.csv"
+        p = root / str(folder) / "episodes.csv"  # as the protocol publishes a run (flat)
+        if not p.is_file():
+            p = root / str(folder) / "eval" / "episodes.csv"  # a run's own folder layout
         if not p.is_file():
             return None
         e = pd.read_csv(p)
@@ -174,12 +176,21 @@ def load(tidy_files: Sequence[Path], classical_summary: Path | None = None, *,
     return Outcomes(rows, False, sources)
 
 
+#: The per-episode outcomes of a committed snapshot (``scripts/snapshot_results.py``).
+SNAPSHOT_EPISODES = "episodes.csv.gz"
+
+
 def load_snapshot(folder: str | Path) -> Outcomes:
-    """A committed results folder (``tidy_*.csv`` less the ablation's, ``classical_summary.csv``);
-    its run folders are not committed, so this is the per-seed-count reading."""
+    """A committed results folder (``tidy_*.csv`` less the ablation's, ``classical_summary.csv``).
+    Its run folders are not committed: with :data:`SNAPSHOT_EPISODES` (one row per row x setting
+    x H x training seed x test scenario) the reading is paired, else per-seed counts."""
     folder = Path(folder)
     tidy = [Path(p) for p in sorted(glob.glob(str(folder / "tidy_*.csv")))
             if not Path(p).name.startswith("tidy_ablation")]
+    eps = folder / SNAPSHOT_EPISODES
+    if eps.is_file():
+        rows = pd.read_csv(eps)
+        return Outcomes(rows, True, [str(p) for p in tidy] + [str(eps)])
     return load(tidy, folder / "classical_summary.csv", root=folder / "__no_runs__")
 
 

@@ -30,7 +30,8 @@ SETTINGS = ("random", "no_random")
 ANALYSIS_TITLES = {"ablation": "Stage ablation (paper Table 2)",
                    "proxy_consistency": "Proxy consistency (Stage I -> II -> III)",
                    "llm_comparison": "LLM comparison", "cost": "Cost (appendix cost table)",
-                   "behaviour": "Behaviour (trajectory comparison)"}
+                   "behaviour": "Behaviour (trajectory comparison)",
+                   "replication_table": "Search-level replication (spread over search seeds)"}
 
 
 @dataclass

@@ -32,11 +32,15 @@ from evonav.search.budget import SearchBudget, schedules
 #: Every stage of dvc.yaml, in the order ``dvc repro`` may run them (tests check the set).
 STAGES = ("system", "baselines_classical", "collect", "stage1", "stage2", "stage3", "eureka", "card",
           "card_trainall", "baselines_learned", "final_evonav", "final_eureka", "final_card",
-          "table_main", "ablation", "proxy_consistency", "llm_comparison", "behaviour", "cost",
-          "overview")
+          "table_main", "ablation", "proxy_consistency", "llm_comparison", "replication",
+          "replication_table", "behaviour", "cost", "overview")
 #: Stages that run once per simulator setting (DVC ``foreach: ${settings}``).
 PER_SETTING = ("collect", "stage1", "stage2", "stage3", "eureka", "card", "card_trainall",
                "final_evonav", "final_eureka", "final_card", "ablation", "proxy_consistency")
+#: Stages that run once per replicated method (DVC ``foreach: ${replication.methods}``).
+PER_METHOD = ("replication",)
+#: The search stages of each replicated method (as :data:`evonav.stages.replication.METHOD_STAGES`).
+REPLICATED = {"evonav": ("stage1", "stage2", "stage3"), "eureka": ("eureka",), "card": ("card",)}
 
 # ----------------------------------------------------------------------------- stages
 
@@ -202,6 +206,31 @@ def _llm_comparison(a: Acc, params: Mapping[str, Any], done: set[str]) -> None:
     a.p.notes.append("the CrowdNav++ row is a cache hit")
 
 
+def _replication(a: Acc, params: Mapping[str, Any]) -> int:
+    """Replication: per method of ``replication.methods``, its whole search once per search seed
+    (a search seed changes no count), then every winner through the final protocol with one
+    training seed, in one setting; the methods' entries one after another. Returns the number of
+    entries."""
+    g = dict(params.get("replication") or {})
+    methods = list(g.get("methods") or REPLICATED)
+    n = len(g.get("search_seeds") or ())
+    cfg, fm = final_recipe(params, a.machine)
+    dev = resolve_device(cfg.device, a.machine)
+    for m in methods:
+        for _ in range(n):
+            for st in REPLICATED[m]:
+                {"stage1": _stage1, "eureka": _eureka, "card": _card}.get(
+                    st, lambda acc, p, st=st: refine(acc, p, st))(a, params)
+        a.p.notes.clear()
+        meth = fm[m]
+        a.train(n, cfg.steps_for(meth), Recipe(cfg.algo, meth.policy, int(cfg.train_human_num), dev),
+                cfg.workers)
+        a.evaluate(n * cfg.episodes * len(cfg.human_nums), meth.policy)
+    a.p.notes.append(f"{', '.join(methods)}: {n} search seed(s) each (the main search's counts "
+                     "per seed), each winner trained once by the final protocol")
+    return len(methods)
+
+
 def _behaviour(a: Acc, params: Mapping[str, Any]) -> None:
     """Behaviour: the classical policies scanned on ``scan`` test episodes (the learned ones are
     read from their recorded final-evaluation episodes)."""
@@ -252,6 +281,11 @@ def build_plan(params: Mapping[str, Any], rates: Rates | None = None,
             _llm_comparison(a, params, done)
         elif st == "behaviour":
             _behaviour(a, params)
+        if st in PER_METHOD:
+            entries = _replication(a, params)
+            out.append(a.done(1))
+            out[-1].runs = entries  # the entries differ: summed, not multiplied
+            continue
         out.append(a.done(len(settings) if st in PER_SETTING else 1))
     return out
 
@@ -264,4 +298,4 @@ def total(plans: Sequence[StagePlan]) -> StagePlan:
     return t
 
 
-__all__ = ["STAGES", "PER_SETTING", "Machine", "StagePlan", "build_plan", "total", "refine"]
+__all__ = ["STAGES", "PER_SETTING", "PER_METHOD", "REPLICATED", "Machine", "StagePlan", "build_plan", "total", "refine"]

@@ -19,7 +19,7 @@ from typing import Any, Mapping, Sequence
 
 import pandas as pd
 
-from evonav.report.plan import PER_SETTING, STAGES, StagePlan
+from evonav.report.plan import PER_METHOD, PER_SETTING, REPLICATED, STAGES, StagePlan
 
 #: Search stages with a ``costs.csv`` (one row per training) and a ledger.
 SEARCH = ("stage2", "stage3", "eureka", "card", "card_trainall", "proxy_consistency")
@@ -75,9 +75,28 @@ def _tidy(folder: Path, seen: set[str], acc: dict[str, Any]) -> None:
     seen.update(t["run_key"].astype(str))
 
 
-def _folders(root: Path, stage: str, settings: Sequence[str]) -> list[Path]:
+def _folders(root: Path, stage: str, settings: Sequence[str],
+             methods: Sequence[str] = ()) -> list[Path]:
     base = root / "out" / stage
+    if stage in PER_METHOD:
+        return [base / m for m in methods]
     return [base / s for s in settings] if stage in PER_SETTING else [base]
+
+
+def _replicated(f: Path, acc: dict[str, Any], seen: set[str]) -> None:
+    """A replication entry: every search seed's stage folders, then its final runs."""
+    for run in sorted((f / "runs").glob("seed*")):
+        for st in sorted({s for stages in REPLICATED.values() for s in stages}):
+            d = run / st
+            if not (d / "run.json").is_file():
+                continue
+            if st != "stage1":
+                c = _costs(d)
+                if c:
+                    _add(acc, "trainings", c[0])
+                    _add(acc, "env_steps", c[1])
+            _add(acc, "llm_calls", _ledger_calls(d))
+    _tidy(f / "final", seen, acc)
 
 
 def recorded(root: str | Path, params: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
@@ -85,11 +104,12 @@ def recorded(root: str | Path, params: Mapping[str, Any]) -> dict[str, dict[str,
     (the repository folder holding ``out/``); a stage whose files are absent is left out."""
     root = Path(root)
     settings = list(params.get("settings") or ["random"])
+    methods = list((params.get("replication") or {}).get("methods") or ())
     seen: set[str] = set()
     out: dict[str, dict[str, Any]] = {}
     for stage in STAGES:
         acc: dict[str, Any] = {}
-        for f in _folders(root, stage, settings):
+        for f in _folders(root, stage, settings, methods):
             if not (f / "run.json").is_file():
                 continue
             acc.setdefault("runs", 0)
@@ -114,6 +134,8 @@ def recorded(root: str | Path, params: Mapping[str, Any]) -> dict[str, dict[str,
                                 _add(acc, "env_steps", c[1])
                             _add(acc, "llm_calls", _ledger_calls(st))
                     _tidy(run / "final", seen, acc)
+            if stage in PER_METHOD:
+                _replicated(f, acc, seen)
         if acc:
             out[stage] = acc
     return out

@@ -26,7 +26,8 @@ from evonav.report.overview_figure import plot_overview
 from evonav.runrecord import start_run, write_json
 
 STAGE = "overview"
-DEFAULT_ANALYSES = ("ablation", "proxy_consistency", "llm_comparison", "cost", "behaviour")
+DEFAULT_ANALYSES = ("ablation", "proxy_consistency", "llm_comparison", "cost", "behaviour",
+                    "replication_table")
 
 
 def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLike = "."
