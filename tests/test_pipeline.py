@@ -305,6 +305,29 @@ def test_cost_smoke_artifacts(smoke_repo):
     assert (repo / "out/cost_metrics.json").is_file()
 
 
+def test_replication_smoke_artifacts(smoke_repo):
+    """replication@<method>: every search seed searched in its own folder, its winner retrained
+    once by the protocol on the test manifest; replication_table beside the main table's seeds."""
+    import pandas as pd
+
+    repo, _ = smoke_repo
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    g, fe = params["replication"], params["final_eval"]
+    for m in g["methods"]:
+        t = pd.read_csv(repo / f"out/replication/{m}/replication.csv")
+        assert list(t["search_seed"]) == g["search_seeds"] and (t["status"] == "ok").all(), t
+        assert (t["train_seed"] == fe["train_seeds"][0]).all() and (t["H"] == 20).all()
+        for w, folder in zip(t["winner"], t["run_folder"]):
+            assert (repo / w).is_file() and (repo / folder / "episodes.csv").is_file()
+        tidy = pd.read_csv(repo / f"out/replication/{m}/final/tidy.csv")
+        assert (tidy["manifest"] == f"test[0:{fe['episodes']}]").all()
+    rt = pd.read_csv(repo / "out/replication_table/replication_table.csv")
+    assert set(rt["method"]) == set(g["methods"])
+    assert (rt["search_n"] == len(g["search_seeds"])).all() and (rt["train_n"] >= 1).all()
+    md = (repo / "out/overview/overview.md").read_text()
+    assert "## Search-level replication (spread over search seeds)" in md
+
+
 def test_plan_matches_the_recorded_counts(smoke_repo):
     """`evonav plan --check` on the smoke pipeline: every stage's trainings, env-steps, evaluation
     episodes and proposer calls, as its costs.csv / tidy.csv / ledgers recorded them, are the
