@@ -1,14 +1,25 @@
-"""The fixed, diverse reward set used to choose Stage I's rules key (``benchmarks/rules_key.py``)
-and as anchors of ``benchmarks/search_quality.py``.
+"""The fixed, diverse reward sets of the benchmarks: Stage I's rules key (``benchmarks/rules_key.py``),
+the anchors of ``benchmarks/search_quality.py`` and the fidelity sweep
+(``benchmarks/fidelity_sweep.py``).
 
 Every entry is ``name -> source`` of a ``compute_reward(inst, traj)`` (our own code, written for
-this benchmark). The set spans: the seed, CrowdNav++'s reward, progress-only, collision-blind,
-sparse terminal-only, hand-written variants of the seed with and without safety terms
-(distance-dependent, predicted-intrusion, time cost), and random genomes of both offline
-libraries (``expert`` / ``neutral``, two each, drawn with fixed seeds).
+this benchmark, or drawn from the offline proposer with fixed seeds):
+
+* :func:`reward_set` (16, unchanged since the first rules-key measurement): the seed, CrowdNav++'s
+  reward, progress-only, collision-blind, sparse terminal-only, hand-written variants of the seed
+  with and without safety terms (distance-dependent, predicted-intrusion, time cost), and random
+  genomes of both offline libraries (two ``expert``, three ``neutral``);
+* :func:`extended_set` (32, issue 27): those 16 plus, per offline library, five variants of the
+  seed (the band of Score1 where Stage I's finalists live) and three more random genomes;
+* :data:`FIDELITY_SET` (16 of the 32): the rewards the fidelity sweep trains at every fidelity,
+  spread over Score1 from the seed's band down to random genomes that never reach the goal;
+* :func:`split_halves`: the fixed split of the 32 into a selection and a held-out half (a seeded
+  hash of each name, stratified by origin and fidelity-set membership), made without any score.
 """
 
 from __future__ import annotations
+
+import hashlib
 
 from evonav.llm.base import OpContext
 from evonav.llm.offline import OfflineProposer
@@ -128,3 +139,88 @@ def reward_set() -> dict[str, str]:
             p = prop.random_restart(context=OpContext(stage="reward_set", seed=1000 + k))
             out[f"random_{lib}_{k}"] = p.source
     return out
+
+
+#: The hand-written rewards (every other reward of the sets is drawn from the offline proposer).
+HANDWRITTEN = ("seed", "crowdnav", "progress_only", "collision_blind", "sparse", "seed+safety_exp",
+               "seed+intrusion", "seed+time", "full_safe", "full_unsafe", "seek_humans")
+
+#: Context seeds of the generated rewards of :func:`extended_set` (disjoint from the 1000s above).
+VARIANT_SEED = 2000
+RESTART_SEED = 2100
+
+
+def extended_set() -> dict[str, str]:
+    """The 32-reward set of issue 27: :func:`reward_set` plus, per offline library
+    (``expert``, ``neutral``), variants 0-4 of the seed (``<lib>_v<k>``: variant 0 perturbs the
+    seed's constants, the others add one to three library terms) and three random genomes
+    (``<lib>_r<k>``), all drawn with fixed seeds."""
+    from evonav.rewards.builtin import SEED_REWARD_SOURCE as seed
+
+    out = reward_set()
+    for lib in ("expert", "neutral"):
+        prop = OfflineProposer(seed=0, library=lib)
+        variants = prop.initial_population(seed, 5,
+                                           context=OpContext(stage="reward_set", seed=VARIANT_SEED))
+        for k, p in enumerate(variants):
+            out[f"{lib}_v{k}"] = p.source
+        for k in range(1, 4):
+            p = prop.random_restart(context=OpContext(stage="reward_set", seed=RESTART_SEED + k))
+            out[f"{lib}_r{k}"] = p.source
+    return out
+
+
+#: The fidelity set (16 of :func:`extended_set`): all 11 hand-written rewards (the seed and its
+#: safety / intrusion / time variants at the top of Score1, CrowdNav++, progress-only and
+#: collision-blind rewards, a sparse one, one that seeks people), two generated variants of the
+#: seed with safety terms (``expert_v4``: predicted intrusion + exponential safety + distance to
+#: goal; ``neutral_v1``: a linear safety margin + smoothness) and three random genomes whose
+#: Score1 (docs/rules_key/score1.csv, key K6) is 0.75, 0.14 and -0.13: not only near-tied
+#: finalists.
+FIDELITY_SET = HANDWRITTEN + ("expert_v4", "neutral_v1", "random_expert_1", "random_expert_2",
+                              "random_neutral_2")
+
+#: Salt of the split's hash: changing it draws another split (do not, once outcomes are known).
+SPLIT_SALT = "evonav-issue27-rules-key-split"
+
+
+def origin(name: str) -> str:
+    """``"hand"`` for a hand-written reward, else ``"generated"``."""
+    return "hand" if name in HANDWRITTEN else "generated"
+
+
+def split_halves(names=None, salt: str = SPLIT_SALT) -> dict[str, tuple[str, ...]]:
+    """The fixed split into ``{"selection": names, "heldout": names}`` (default: the names of
+    :func:`extended_set`), decided by names alone, never by a score or an outcome.
+
+    Strata: (origin, in :data:`FIDELITY_SET`); within a stratum the names are ordered by
+    SHA-256 of ``salt:name`` and dealt alternately, the alternation running on across strata, so
+    the halves differ in size by at most one and each holds about half of every stratum."""
+    names = list(extended_set()) if names is None else list(names)
+    if len(set(names)) != len(names):
+        raise ValueError("split_halves: duplicate names")
+    halves: dict[str, list[str]] = {"selection": [], "heldout": []}
+    turn = 0
+    strata = sorted({(origin(n), n in FIDELITY_SET) for n in names})
+    for stratum in strata:
+        group = [n for n in names if (origin(n), n in FIDELITY_SET) == stratum]
+        group.sort(key=lambda n: hashlib.sha256(f"{salt}:{n}".encode()).hexdigest())
+        for n in group:
+            halves["selection" if turn % 2 == 0 else "heldout"].append(n)
+            turn += 1
+    return {k: tuple(v) for k, v in halves.items()}
+
+
+def fidelity_set() -> dict[str, str]:
+    """``{name: source}`` of :data:`FIDELITY_SET`, in that order."""
+    ext = extended_set()
+    return {n: ext[n] for n in FIDELITY_SET}
+
+
+def set_digest(rewards: dict[str, str]) -> str:
+    """A short SHA-256 over the set's names and sources (recorded beside results, so that a
+    changed set, e.g. after an edit of the offline proposer, is visible)."""
+    h = hashlib.sha256()
+    for n in sorted(rewards):
+        h.update(n.encode() + b"\0" + rewards[n].encode() + b"\0")
+    return h.hexdigest()[:16]
