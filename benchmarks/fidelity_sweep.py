@@ -1,0 +1,325 @@
+"""Which cheap fidelity predicts full training? Train the fidelity set (16 rewards,
+``benchmarks/reward_set.py``) at a grid of cheap fidelities and at the ground truth, and report
+per fidelity its measured cost and its Spearman rho with the truth (issue 27, item 1).
+
+    .venv/bin/python benchmarks/fidelity_sweep.py list
+    .venv/bin/python benchmarks/fidelity_sweep.py truth [--set fidelity|all] [--seeds 0 1]
+    .venv/bin/python benchmarks/fidelity_sweep.py train --fidelity NAME [NAME ...] | all
+    .venv/bin/python benchmarks/fidelity_sweep.py table [--md PATH]
+
+Common options: ``--preset laptop --setting random --workers 2 --out DIR --runs DIR``;
+``--steps K`` / ``--episodes E`` override every budget (a tiny proof run: write it elsewhere with
+``--out`` / ``--runs``, its recipe keys differ anyway); ``truth`` / ``train`` take
+``--only NAME ...`` to restrict the rewards.
+
+**Ground truth** (``truth``): the preset's Stage III recipe at its final budget (laptop:
+``ppo_crowd_e1`` / ``crowdnav_laptop_w64``, crowd curriculum ``0:5;20%:10;40%:20``, K3 = 2M), each
+reward trained with seeds 0 and 1, evaluated on E3 = 100 full-length episodes of the ``stage3``
+manifest at H = 20; truth q = SR - CR at H = 20, mean of the seeds. ``--set all`` measures all
+32 rewards of the extended set (the out-of-sample rules-key table needs them).
+
+**Fidelities** (:data:`FIDELITIES`): the A2C proxy (Stage II recipe: ``a2c_proxy`` / ``proxy_a2c``,
+trained and evaluated at H = 5, horizon T_short = 100 with outcomes counted at the full episode
+length, ``stage2`` manifest) with other env-steps, seeds, evaluation episodes, horizons and crowd
+sizes; and the Stage III recipe at low budgets (its curriculum scaled to K, evaluated at H = 20 on
+full-length episodes of the ``stage3`` manifest), also trained and evaluated at 5 humans without a
+curriculum. A fidelity's q is SR - CR at its own evaluated H, mean over its seeds.
+
+Everything goes through the project's training path (:func:`evonav.search.outcome_store.measure_per_seed`:
+``default_train`` -> ``run_trainings`` with checkpoints, ``default_evaluate``); one row per
+reward x recipe x seed lands in ``<out>/outcomes/<recipe>/<digest>-s<seed>.json`` as it finishes
+(resumable: finished rows are skipped, finished trainings are reused from ``<runs>``; recipes
+differing only in seeds or evaluation share their trainings). ``table`` writes ``table.md``,
+``table.csv`` and ``outcomes.csv`` (every row, with reward names) to ``<out>``; the choice rule is
+:func:`evonav.search.fidelity_choice.choose_fidelity` (cheapest fidelity with rho lower bound
+> 0 and rho >= 0.6, else the best one found, said so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reward_set import FIDELITY_SET, extended_set, set_digest  # noqa: E402
+
+from evonav.search.fidelity_choice import FidelityScore, choose_fidelity  # noqa: E402
+from evonav.search.outcome_store import (OutcomeStore, describe_recipe,  # noqa: E402
+                                         measure_per_seed, recipe_key)
+
+RESULTS = Path(__file__).resolve().parent / "results" / "fidelity_sweep"
+
+#: name -> how it departs from its base recipe ("stage2" = the A2C proxy, "stage3" = the
+#: Stage III recipe): K env-steps, training seeds, E episodes, horizon ("stage" = the base's;
+#: "short": outcomes at T_short; "full": no short horizon), H (train + eval crowd; None = the
+#: base's), crowd ("stage" = the base's schedule; None = every env at H).
+FIDELITIES: dict[str, dict[str, Any]] = {
+    "a2c_40k": dict(base="stage2", steps=40_000, seeds=(0,), episodes=50,
+                    what="the Stage II default (K2 40k, 1 seed, E2 50, T_short 100, H 5)"),
+    "a2c_40k_x2": dict(base="stage2", steps=40_000, seeds=(0, 1), episodes=50, what="2 seeds"),
+    "a2c_40k_x3": dict(base="stage2", steps=40_000, seeds=(0, 1, 2), episodes=50, what="3 seeds"),
+    "a2c_40k_e25": dict(base="stage2", steps=40_000, seeds=(0,), episodes=25, what="E 25"),
+    "a2c_40k_e100": dict(base="stage2", steps=40_000, seeds=(0,), episodes=100, what="E 100"),
+    "a2c_40k_short": dict(base="stage2", steps=40_000, seeds=(0,), episodes=50, horizon="short",
+                          what="outcomes at T_short (a running episode is a timeout)"),
+    "a2c_40k_full": dict(base="stage2", steps=40_000, seeds=(0,), episodes=50, horizon="full",
+                         what="full-length evaluation (no T_short)"),
+    "a2c_10k": dict(base="stage2", steps=10_000, seeds=(0,), episodes=50, what="K 10k"),
+    "a2c_160k": dict(base="stage2", steps=160_000, seeds=(0,), episodes=50, what="K 160k"),
+    "a2c_40k_h20": dict(base="stage2", steps=40_000, seeds=(0,), episodes=50, H=20,
+                        what="trained and evaluated at 20 humans"),
+    "ppo_100k": dict(base="stage3", steps=100_000, seeds=(0,), episodes=50,
+                     what="Stage III recipe, K 100k, 1 seed, E 50, H 20"),
+    "ppo_250k": dict(base="stage3", steps=250_000, seeds=(0,), episodes=50, what="K 250k"),
+    "ppo_250k_x2": dict(base="stage3", steps=250_000, seeds=(0, 1), episodes=50,
+                        what="K 250k, 2 seeds"),
+    "ppo_250k_e100": dict(base="stage3", steps=250_000, seeds=(0,), episodes=100,
+                          what="K 250k, E 100"),
+    "ppo_500k": dict(base="stage3", steps=500_000, seeds=(0,), episodes=50, what="K 500k"),
+    "ppo_250k_h5": dict(base="stage3", steps=250_000, seeds=(0,), episodes=50, H=5, crowd=None,
+                        what="K 250k, trained and evaluated at 5 humans, no curriculum"),
+}
+
+#: Rough training speeds for ``list`` (CPU-s on the 2-core machine): the A2C proxy ~2,177
+#: env-steps per CPU-s at H 5; the Stage III recipe 337 CPU-s per 2M env-steps.
+RATE = {"stage2": 1 / 2177, "stage3": 337 / 2_000_000}
+
+
+def load_params(args: argparse.Namespace) -> dict[str, Any]:
+    from evonav.params import load_preset
+
+    p = load_preset(args.preset)
+    p["sim"] = {**dict(p.get("sim") or {}), "setting": args.setting}  # as the search stages do
+    return p
+
+
+def fidelity_cfg(params: dict[str, Any], spec: dict[str, Any], *, workers: int | None = None,
+                 steps: int | None = None, episodes: int | None = None):
+    """The RefineConfig of one fidelity (:data:`FIDELITIES` entry) of ``params``."""
+    from evonav.search.fidelity import fidelity_config
+
+    cfg = fidelity_config(params, spec["base"], train_steps=steps or spec["steps"],
+                          train_seeds=spec["seeds"], eval_episodes=episodes or spec["episodes"],
+                          workers=workers)
+    ch: dict[str, Any] = {}
+    hz = spec.get("horizon", "stage")
+    if hz == "full":
+        ch["horizon_steps"] = None
+    elif hz == "short":
+        ch["outcome_horizon"] = "short"
+    if spec.get("H"):
+        ch["human_nums"] = (int(spec["H"]),)
+    if "crowd" in spec and spec["crowd"] != "stage":
+        ch["crowd"] = spec["crowd"]
+    return dataclasses.replace(cfg, **ch) if ch else cfg
+
+
+def truth_cfg(params: dict[str, Any], seeds=(0, 1), *, workers: int | None = None,
+              steps: int | None = None, episodes: int | None = None):
+    """The ground truth: the Stage III recipe at its final budget (K3, E3), H = its training
+    crowd size (laptop 20), full-length episodes, ``seeds``."""
+    s3 = params["stage3"]
+    return fidelity_cfg(params, dict(base="stage3", steps=int(s3["train_steps"]), seeds=tuple(seeds),
+                                     episodes=int(s3["eval_episodes"])),
+                        workers=workers, steps=steps, episodes=episodes)
+
+
+def _rewards(args: argparse.Namespace) -> dict[str, str]:
+    ext = extended_set()
+    names = list(FIDELITY_SET) if getattr(args, "set", "fidelity") == "fidelity" else list(ext)
+    if args.only:
+        unknown = set(args.only) - set(ext)
+        if unknown:
+            raise SystemExit(f"unknown rewards {sorted(unknown)}")
+        names = [n for n in names if n in args.only]
+    return {n: ext[n] for n in names}
+
+
+def _store(args: argparse.Namespace) -> OutcomeStore:
+    return OutcomeStore(Path(args.out) / "outcomes")
+
+
+def _measure(args, cfg, name: str) -> None:
+    rs = _rewards(args)
+    print(f"{name}: {describe_recipe(cfg)}; seeds {list(cfg.train_seeds)}; recipe "
+          f"{recipe_key(cfg)}; {len(rs)} rewards", flush=True)
+    measure_per_seed(cfg, rs, _store(args), args.runs, fidelity=name, log=lambda m: print(m, flush=True))
+
+
+def cmd_truth(args: argparse.Namespace) -> None:
+    _measure(args, truth_cfg(load_params(args), args.seeds, workers=args.workers, steps=args.steps,
+                             episodes=args.episodes), "truth")
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    params = load_params(args)
+    names = list(FIDELITIES) if args.fidelity == ["all"] else args.fidelity
+    bad = [n for n in names if n not in FIDELITIES]
+    if bad:
+        raise SystemExit(f"unknown fidelities {bad}; see `list`")
+    for n in names:
+        _measure(args, fidelity_cfg(params, FIDELITIES[n], workers=args.workers, steps=args.steps,
+                                    episodes=args.episodes), n)
+
+
+def cmd_list(args: argparse.Namespace) -> None:
+    params = load_params(args)
+    n = len(FIDELITY_SET)
+    rows = []
+    for name, spec in {**FIDELITIES, "truth": None}.items():
+        cfg = (truth_cfg(params) if spec is None else fidelity_cfg(params, spec))
+        k = len(cfg.train_seeds)
+        per = k * cfg.train_steps * RATE[cfg.stage]
+        rows.append({"fidelity": name, "recipe": recipe_key(cfg), "seeds": k,
+                     "describe": describe_recipe(cfg),
+                     "train CPU-s per reward (est.)": round(per),
+                     f"x {n} rewards (CPU-h, est.)": round(per * n / 3600, 2)})
+    print(pd.DataFrame(rows).to_markdown(index=False))
+    print("\nEstimates count training only (evaluation comes on top) and ignore shared trainings "
+          "(seeds / evaluation variants of one training are trained once).")
+
+
+def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataFrame:
+    """Per reward of ``digests`` ({name: digest}) with every seed of ``cfg`` stored: mean q over
+    those seeds and the CPU-s of them (training + evaluation)."""
+    rows = store.rows(recipe_key(cfg))
+    rows = rows[rows["seed"].isin(cfg.train_seeds)]
+    out = []
+    for name, d in digests.items():
+        r = rows[rows["digest"] == d]
+        if set(r["seed"]) != set(cfg.train_seeds):
+            continue
+        out.append({"reward": name, "q": float(r["q"].mean()), "SR": float(r["SR"].mean()),
+                    "CR": float(r["CR"].mean()), "failed_seeds": int((~r["ok"].astype(bool)).sum()),
+                    "cpu_s": float((r["train_cpu_s"] + r["eval_cpu_s"]).sum())})
+    return pd.DataFrame(out, columns=["reward", "q", "SR", "CR", "failed_seeds", "cpu_s"])
+
+
+def rho_ci(x, y, *, n_resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Spearman rho of x and y with its seeded percentile bootstrap 95 % interval over pairs
+    (:func:`evonav.report.proxy.bootstrap_spearman`, the proxy-consistency statistic)."""
+    from evonav.report.proxy import bootstrap_spearman, spearman
+
+    lo, hi, _ = bootstrap_spearman(x, y, n_resamples=n_resamples, seed=seed)
+    return spearman(x, y), lo, hi
+
+
+def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *, steps=None,
+                episodes=None, n_resamples: int = 2000, seed: int = 0
+                ) -> tuple[pd.DataFrame, Any, dict[str, Any]]:
+    """``(table, choice, truth_info)``: one row per fidelity (cost, rho with the truth and its
+    interval, n rewards), the choice rule's verdict, and the truth's own coverage and
+    seed-to-seed rho."""
+    ext = extended_set()
+    digests = {n: _digest(ext[n]) for n in names}
+    tcfg = truth_cfg(params, steps=steps, episodes=episodes)
+    truth = fidelity_rows(store, tcfg, digests).set_index("reward")
+    trows = store.rows(recipe_key(tcfg))
+    trows = trows[trows["digest"].isin(set(digests.values()))]
+    by_seed = trows.pivot_table(index="digest", columns="seed", values="q").dropna()
+    seed_rho = None
+    if by_seed.shape[1] >= 2 and len(by_seed) >= 3:
+        a, b = by_seed.columns[:2]
+        seed_rho = rho_ci(by_seed[a], by_seed[b], n_resamples=n_resamples, seed=seed)
+    info = {"truth_recipe": recipe_key(tcfg), "truth": describe_recipe(tcfg),
+            "truth_rewards": len(truth), "of": len(names), "truth_seed_rho": seed_rho}
+    out, scores = [], []
+    for name, spec in FIDELITIES.items():
+        cfg = fidelity_cfg(params, spec, steps=steps, episodes=episodes)
+        f = fidelity_rows(store, cfg, digests).set_index("reward")
+        j = f.join(truth[["q"]], rsuffix="_truth", how="inner")
+        rho, lo, hi = (rho_ci(j["q"], j["q_truth"], n_resamples=n_resamples, seed=seed)
+                       if len(j) >= 3 else (np.nan, np.nan, np.nan))
+        cpu = float(f["cpu_s"].median()) if len(f) else np.nan  # robust to a process's warm-up
+        out.append({"fidelity": name, "what": spec["what"], "recipe": recipe_key(cfg),
+                    "seeds": len(cfg.train_seeds), "H": cfg.human_nums[0], "n": len(j),
+                    "CPU-s per reward": round(cpu, 1) if np.isfinite(cpu) else np.nan,
+                    "rho": rho, "lo": lo, "hi": hi})
+        if len(j) >= 3:
+            scores.append(FidelityScore(name, cpu, rho, lo, hi, len(j)))
+    return pd.DataFrame(out), choose_fidelity(scores), info
+
+
+def _digest(source: str) -> str:
+    from evonav.search.population import source_digest
+
+    return source_digest(source)
+
+
+def cmd_table(args: argparse.Namespace) -> None:
+    params = load_params(args)
+    store = _store(args)
+    names = list(FIDELITY_SET)
+    table, choice, info = sweep_table(store, params, names, steps=args.steps, episodes=args.episodes,
+                                      n_resamples=args.bootstrap, seed=args.seed)
+    t = table.copy()
+    t["rho [95% CI]"] = [f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else "n/a"
+                         for r, lo, hi in zip(t["rho"], t["lo"], t["hi"])]
+    sr = info["truth_seed_rho"]
+    text = [f"# Fidelity sweep: Spearman of each fidelity's q with the ground truth", "",
+            f"Ground truth: {info['truth']} (recipe {info['truth_recipe']}), seeds 0 and 1; truth "
+            f"q = SR - CR at H = {truth_cfg(params).human_nums[0]}, mean of the seeds; measured for "
+            f"{info['truth_rewards']} of the {info['of']} rewards of the fidelity set. A "
+            f"fidelity's q: SR - CR at its own evaluated H, mean over its seeds. rho: Spearman over "
+            f"the rewards measured at both (n); 95 % CI: seeded percentile bootstrap over rewards "
+            f"({args.bootstrap} resamples, seed {args.seed}). CPU-s per reward: measured, training of "
+            f"all its seeds + its evaluation, median over the rewards (the first evaluation of a "
+            f"process also pays its warm-up); a training shared by several fidelities counts in "
+            f"full for each.",
+            "", (f"Truth seed 0 vs seed 1: rho {sr[0]:.2f} [{sr[1]:.2f}, {sr[2]:.2f}] (a ceiling on "
+                 f"what any fidelity can reach)." if sr else "Truth seed 0 vs seed 1: n/a."), "",
+            t[["fidelity", "what", "seeds", "H", "n", "CPU-s per reward", "rho [95% CI]",
+               "recipe"]].to_markdown(index=False), "",
+            f"**Choice** (cheapest with rho lower bound > 0 and rho >= 0.6): "
+            f"{'' if choice.qualifies else 'NONE QUALIFIES; '}{choice.reason}", ""]
+    print("\n".join(text))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (Path(args.md) if args.md else out / "table.md").write_text("\n".join(text))
+    table.to_csv(out / "table.csv", index=False)
+    ext = extended_set()
+    names_of = {_digest(s): n for n, s in ext.items()}
+    rows = store.rows()
+    rows["reward"] = [names_of.get(d, r) for d, r in zip(rows["digest"], rows["reward"])]
+    rows.to_csv(out / "outcomes.csv", index=False)
+    (out / "meta.json").write_text(json.dumps(
+        {"reward_set_digest": set_digest(ext), "fidelity_set": names, "recipes": store.recipes(),
+         "choice": dataclasses.asdict(choice)}, indent=1))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(RESULTS), help="results (small files, committed)")
+    ap.add_argument("--runs", default="runs/fidelity_sweep", help="trainings and models")
+    ap.add_argument("--preset", default="laptop")
+    ap.add_argument("--setting", default="random")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=None, help="override every K (proof runs)")
+    ap.add_argument("--episodes", type=int, default=None, help="override every E (proof runs)")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list")
+    a = sub.add_parser("truth")
+    a.add_argument("--set", choices=("fidelity", "all"), default="fidelity")
+    a.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    a.add_argument("--only", nargs="+", default=None, help="only these rewards")
+    b = sub.add_parser("train")
+    b.add_argument("--fidelity", nargs="+", required=True, help="names of FIDELITIES, or all")
+    b.add_argument("--set", choices=("fidelity", "all"), default="fidelity")
+    b.add_argument("--only", nargs="+", default=None, help="only these rewards")
+    c = sub.add_parser("table")
+    c.add_argument("--md", default=None)
+    c.add_argument("--bootstrap", type=int, default=2000)
+    c.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    {"list": cmd_list, "truth": cmd_truth, "train": cmd_train, "table": cmd_table}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()
