@@ -234,7 +234,7 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
     for name, spec in FIDELITIES.items():
         cfg = fidelity_cfg(params, spec, steps=steps, episodes=episodes)
         f = fidelity_rows(store, cfg, digests).set_index("reward")
-        j = f.join(truth[["q"]], rsuffix="_truth", how="inner")
+        j = f.join(truth[["q"]].rename(columns={"q": "q_truth"}), how="inner")
         rho, lo, hi = (rho_ci(j["q"], j["q_truth"], n_resamples=n_resamples, seed=seed)
                        if len(j) >= 3 else (np.nan, np.nan, np.nan))
         cpu = float(f["cpu_s"].median()) if len(f) else np.nan  # robust to a process's warm-up
