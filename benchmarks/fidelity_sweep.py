@@ -48,6 +48,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from key_choice import rho_ci  # noqa: E402
 from reward_set import FIDELITY_SET, extended_set, set_digest  # noqa: E402
 
 from evonav.search.fidelity_choice import FidelityScore, choose_fidelity  # noqa: E402
@@ -200,15 +201,6 @@ def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataF
                     "CR": float(r["CR"].mean()), "failed_seeds": int((~r["ok"].astype(bool)).sum()),
                     "cpu_s": float((r["train_cpu_s"] + r["eval_cpu_s"]).sum())})
     return pd.DataFrame(out, columns=["reward", "q", "SR", "CR", "failed_seeds", "cpu_s"])
-
-
-def rho_ci(x, y, *, n_resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    """Spearman rho of x and y with its seeded percentile bootstrap 95 % interval over pairs
-    (:func:`evonav.report.proxy.bootstrap_spearman`, the proxy-consistency statistic)."""
-    from evonav.report.proxy import bootstrap_spearman, spearman
-
-    lo, hi, _ = bootstrap_spearman(x, y, n_resamples=n_resamples, seed=seed)
-    return spearman(x, y), lo, hi
 
 
 def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *, steps=None,

@@ -6,6 +6,9 @@ each reward (Stage II and/or Stage III recipe of a preset, several training seed
     .venv/bin/python benchmarks/rules_key.py train  --recipe stage2 [--seeds 0 1] [--preset laptop]
                                                     [--only NAME ...] [--steps K]
     .venv/bin/python benchmarks/rules_key.py table  [--write-doc docs/score1.md]
+    .venv/bin/python benchmarks/rules_key.py score --set extended   # the 32 rewards of issue 27
+    .venv/bin/python benchmarks/rules_key.py oos    [--store benchmarks/results/fidelity_sweep/outcomes]
+                                                    [--md benchmarks/results/rules_key_oos.md]
 
 ``score`` writes ``<out>/score1.csv`` (reward x key); ``train`` trains every reward through the
 project's training path (:class:`evonav.search.refine.RefineSearch`, one round, i.e.
@@ -14,6 +17,15 @@ project's training path (:class:`evonav.search.refine.RefineSearch`, one round, 
 q = SR - CR, mean over seeds); ``table`` prints and (optionally) writes the Spearman correlation
 of each key's Score1 with each measured outcome, and the Score1 of the seed, CrowdNav++ and
 seed + safety term under each key. Default output folder: ``out/rules_key``.
+
+``oos`` (issue 27): the out-of-sample choice. ``score --set extended`` scores the 32 rewards of
+``reward_set.extended_set``; their ground truth (the Stage III recipe at its final budget, seeds
+0 and 1, q = SR - CR at H = 20) is read from the fidelity sweep's outcome store
+(``benchmarks/fidelity_sweep.py truth --set all``), keyed by code digest and recipe. The key is
+chosen on the selection half of ``reward_set.split_halves`` only (``benchmarks/key_choice.py``:
+highest Spearman, and among keys within its interval one that keeps the seed off the ceiling
+and does not penalise a safety term), and its Spearman on the held-out half is reported with a
+bootstrap interval; as a check, the same rule with the halves swapped.
 """
 
 from __future__ import annotations
@@ -29,7 +41,7 @@ import pandas as pd
 from scipy.stats import spearmanr
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reward_set import reward_set  # noqa: E402
+from reward_set import extended_set, reward_set, split_halves  # noqa: E402
 
 from evonav.search.score1 import LITERAL_KEY, OUTCOME_KEY, RulesConfig, Score1  # noqa: E402
 
@@ -63,7 +75,7 @@ def cmd_score(args: argparse.Namespace) -> None:
     ds = TrajectoryDataset.load(args.dataset, args.setting)
     if args.scenarios:
         ds = ds.subset(args.scenarios)
-    rs = reward_set()
+    rs = extended_set() if args.set == "extended" else reward_set()
     frames = ds.scenario_frames()
     scorers = {k: Score1(frames, cfg) for k, cfg in KEYS.items()}
     batch = EpisodeBatch.from_records(ds.episodes())
@@ -83,7 +95,7 @@ def cmd_score(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     df.to_csv(out / "score1.csv", index=False)
     (out / "score1_meta.json").write_text(json.dumps(
-        {"dataset": str(args.dataset), "setting": args.setting, "scenarios": len(ds),
+        {"dataset": str(args.dataset), "setting": args.setting, "set": args.set, "scenarios": len(ds),
          "frames": ds.num_frames(), "keys": {k: v.describe() for k, v in KEYS.items()},
          "seconds": round(time.time() - t0, 1)}, indent=2))
     print(df.to_string(index=False))
@@ -181,6 +193,69 @@ def cmd_table(args: argparse.Namespace) -> None:
         doc.write_text(head + MARKER + "\n\n" + "\n".join(text))
 
 
+def truth_q(store_dir: str | Path, preset: str, setting: str, seeds) -> pd.Series:
+    """The truth q per reward name of the extended set: mean over ``seeds`` of the stored
+    outcome rows of the fidelity sweep's truth recipe (rewards missing a seed are left out)."""
+    import fidelity_sweep as fs
+
+    from evonav.search.outcome_store import OutcomeStore, recipe_key
+    from evonav.search.population import source_digest
+
+    params = fs.load_params(argparse.Namespace(preset=preset, setting=setting))
+    cfg = fs.truth_cfg(params, tuple(seeds))
+    rows = OutcomeStore(store_dir).rows(recipe_key(cfg))
+    rows = rows[rows["seed"].isin(cfg.train_seeds)]
+    out = {}
+    for name, src in extended_set().items():
+        r = rows[rows["digest"] == source_digest(src)]
+        if set(r["seed"]) == set(cfg.train_seeds):
+            out[name] = float(r["q"].mean())
+    return pd.Series(out, dtype=float)
+
+
+def cmd_oos(args: argparse.Namespace) -> None:
+    from key_choice import oos_table
+
+    score = pd.read_csv(Path(args.out) / "score1.csv").set_index("reward")
+    q = truth_q(args.store, args.preset, args.setting, args.truth_seeds)
+    split = split_halves()
+    missing = [r for r in split["selection"] + split["heldout"] if r not in score.index]
+    if missing:
+        raise SystemExit(f"score1.csv lacks {missing}: run `score --set extended` first")
+    keys = list(KEYS)
+    table, choice = oos_table(score, q, split, keys, n_resamples=args.bootstrap, seed=args.seed)
+    swapped, sw = oos_table(score, q, {"selection": split["heldout"], "heldout": split["selection"]},
+                            keys, n_resamples=args.bootstrap, seed=args.seed)
+    row = table.set_index("key").loc[choice.key]
+    fmt = lambda r, lo, hi: f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else "n/a"  # noqa: E731
+    cis = {c: [fmt(*x) for x in zip(table[f"{c} rho"], table[f"{a} lo"], table[f"{a} hi"])]
+           for c, a in (("selection", "sel"), ("held-out", "held"))}
+    t = pd.DataFrame({"key": table["key"], "selection rho [95% CI]": cis["selection"],
+                      "held-out rho [95% CI]": cis["held-out"],
+                      "seed Score1": table["seed Score1"].round(4),
+                      "headroom": table["headroom"].round(4),
+                      **{c: table[c] for c in ("seed off ceiling", "safety not penalised",
+                                               "tied with best", "chosen")}})
+    text = ["## Rules key chosen out of sample", "",
+            f"Truth: {len(q)} of 32 rewards measured (Stage III recipe at its final budget, seeds "
+            f"{list(args.truth_seeds)}, q = SR - CR at H = 20, mean of the seeds; store "
+            f"{args.store}). Split fixed before scoring (reward_set.split_halves): selection "
+            f"{row['n_sel']} with truth, held-out {row['n_held']} with truth. Intervals: seeded "
+            f"percentile bootstrap over rewards ({args.bootstrap} resamples, seed {args.seed}).", "",
+            f"**Chosen on the selection half: {choice.key}** -- {choice.reason}. "
+            f"Held-out Spearman: **{fmt(row['held-out rho'], row['held lo'], row['held hi'])}**.", "",
+            t.to_markdown(index=False), "",
+            f"Check, halves swapped: the rule picks {sw.key}; its Spearman on the other half is "
+            f"{fmt(*swapped.set_index('key').loc[sw.key, ['held-out rho', 'held lo', 'held hi']])}.", "",
+            f"Selection half: {', '.join(split['selection'])}", "",
+            f"Held-out half: {', '.join(split['heldout'])}", ""]
+    print("\n".join(text))
+    if args.md:
+        Path(args.md).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.md).write_text("\n".join(text))
+        table.to_csv(Path(args.md).with_suffix(".csv"), index=False)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/rules_key")
@@ -190,6 +265,8 @@ def main() -> None:
     a.add_argument("--setting", default="random")
     a.add_argument("--scenarios", type=int, default=None)
     a.add_argument("--workers", type=int, default=1)
+    a.add_argument("--set", choices=("original", "extended"), default="original",
+                   help="original: the 16 rewards of reward_set(); extended: the 32 of issue 27")
     b = sub.add_parser("train")
     b.add_argument("--recipe", choices=("stage2", "stage3"), default="stage2")
     b.add_argument("--preset", default="laptop")
@@ -202,8 +279,17 @@ def main() -> None:
     b.add_argument("--only", nargs="*", default=None)
     c = sub.add_parser("table")
     c.add_argument("--write-doc", default=None)
+    d = sub.add_parser("oos")
+    d.add_argument("--store", default=str(Path(__file__).resolve().parent / "results"
+                                          / "fidelity_sweep" / "outcomes"))
+    d.add_argument("--preset", default="laptop")
+    d.add_argument("--setting", default="random")
+    d.add_argument("--truth-seeds", type=int, nargs="+", default=[0, 1])
+    d.add_argument("--bootstrap", type=int, default=2000)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--md", default=None, help="write the table here (and a .csv beside it)")
     args = ap.parse_args()
-    {"score": cmd_score, "train": cmd_train, "table": cmd_table}[args.cmd](args)
+    {"score": cmd_score, "train": cmd_train, "table": cmd_table, "oos": cmd_oos}[args.cmd](args)
 
 
 if __name__ == "__main__":
