@@ -10,7 +10,8 @@ per fidelity its measured cost and its Spearman rho with the truth (issue 27, it
 Common options: ``--preset laptop --setting random --workers 2 --out DIR --runs DIR``;
 ``--steps K`` / ``--episodes E`` override every budget (a tiny proof run: write it elsewhere with
 ``--out`` / ``--runs``, its recipe keys differ anyway); ``truth`` / ``train`` take
-``--only NAME ...`` to restrict the rewards.
+``--only NAME ...`` / ``--shard K/N`` to restrict the rewards (two processes with ``--workers 1``
+and shards 0/2, 1/2 keep both cores busy, evaluations included).
 
 **Ground truth** (``truth``): the preset's Stage III recipe at its final budget (laptop:
 ``ppo_crowd_e1`` / ``crowdnav_laptop_w64``, crowd curriculum ``0:5;20%:10;40%:20``, K3 = 2M), each
@@ -133,13 +134,23 @@ def truth_cfg(params: dict[str, Any], seeds=(0, 1), *, workers: int | None = Non
 
 
 def _rewards(args: argparse.Namespace) -> dict[str, str]:
+    """The rewards to measure: the fidelity set (``--set all``: then the rest of the extended
+    set), restricted by ``--only`` and ``--shard K/N`` (every N-th from the K-th: N processes
+    with disjoint shards can share the store and the runs folder)."""
     ext = extended_set()
-    names = list(FIDELITY_SET) if getattr(args, "set", "fidelity") == "fidelity" else list(ext)
+    names = list(FIDELITY_SET)
+    if getattr(args, "set", "fidelity") == "all":
+        names += [n for n in ext if n not in FIDELITY_SET]
     if args.only:
         unknown = set(args.only) - set(ext)
         if unknown:
             raise SystemExit(f"unknown rewards {sorted(unknown)}")
         names = [n for n in names if n in args.only]
+    if getattr(args, "shard", None):
+        k, n = (int(v) for v in args.shard.split("/"))
+        if not 0 <= k < n:
+            raise SystemExit(f"--shard K/N needs 0 <= K < N, got {args.shard}")
+        names = names[k::n]
     return {n: ext[n] for n in names}
 
 
@@ -301,10 +312,12 @@ def main(argv=None) -> None:
     a.add_argument("--set", choices=("fidelity", "all"), default="fidelity")
     a.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     a.add_argument("--only", nargs="+", default=None, help="only these rewards")
+    a.add_argument("--shard", default=None, help="K/N: every N-th reward from the K-th")
     b = sub.add_parser("train")
     b.add_argument("--fidelity", nargs="+", required=True, help="names of FIDELITIES, or all")
     b.add_argument("--set", choices=("fidelity", "all"), default="fidelity")
     b.add_argument("--only", nargs="+", default=None, help="only these rewards")
+    b.add_argument("--shard", default=None, help="K/N: every N-th reward from the K-th")
     c = sub.add_parser("table")
     c.add_argument("--md", default=None)
     c.add_argument("--bootstrap", type=int, default=2000)

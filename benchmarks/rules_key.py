@@ -193,7 +193,8 @@ def cmd_table(args: argparse.Namespace) -> None:
         doc.write_text(head + MARKER + "\n\n" + "\n".join(text))
 
 
-def truth_q(store_dir: str | Path, preset: str, setting: str, seeds) -> pd.Series:
+def truth_q(store_dir: str | Path, preset: str, setting: str, seeds, *, steps: int | None = None,
+            episodes: int | None = None) -> pd.Series:
     """The truth q per reward name of the extended set: mean over ``seeds`` of the stored
     outcome rows of the fidelity sweep's truth recipe (rewards missing a seed are left out)."""
     import fidelity_sweep as fs
@@ -202,7 +203,7 @@ def truth_q(store_dir: str | Path, preset: str, setting: str, seeds) -> pd.Serie
     from evonav.search.population import source_digest
 
     params = fs.load_params(argparse.Namespace(preset=preset, setting=setting))
-    cfg = fs.truth_cfg(params, tuple(seeds))
+    cfg = fs.truth_cfg(params, tuple(seeds), steps=steps, episodes=episodes)
     rows = OutcomeStore(store_dir).rows(recipe_key(cfg))
     rows = rows[rows["seed"].isin(cfg.train_seeds)]
     out = {}
@@ -217,7 +218,8 @@ def cmd_oos(args: argparse.Namespace) -> None:
     from key_choice import oos_table
 
     score = pd.read_csv(Path(args.out) / "score1.csv").set_index("reward")
-    q = truth_q(args.store, args.preset, args.setting, args.truth_seeds)
+    q = truth_q(args.store, args.preset, args.setting, args.truth_seeds, steps=args.truth_steps,
+                episodes=args.truth_episodes)
     split = split_halves()
     missing = [r for r in split["selection"] + split["heldout"] if r not in score.index]
     if missing:
@@ -285,6 +287,9 @@ def main() -> None:
     d.add_argument("--preset", default="laptop")
     d.add_argument("--setting", default="random")
     d.add_argument("--truth-seeds", type=int, nargs="+", default=[0, 1])
+    d.add_argument("--truth-steps", type=int, default=None,
+                   help="the --steps of a proof run of fidelity_sweep.py truth (default: K3)")
+    d.add_argument("--truth-episodes", type=int, default=None, help="likewise --episodes")
     d.add_argument("--bootstrap", type=int, default=2000)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--md", default=None, help="write the table here (and a .csv beside it)")

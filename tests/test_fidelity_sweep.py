@@ -62,6 +62,17 @@ def test_split_is_fixed_disjoint_and_stratified():
     assert set(rset.split_halves(salt="other")["selection"]) != sel
 
 
+def test_reward_selection_shards_and_order():
+    ns = lambda **kw: argparse.Namespace(**{"set": "all", "only": None, "shard": None, **kw})  # noqa: E731
+    every = list(fs._rewards(ns()))
+    assert every[:16] == list(rset.FIDELITY_SET) and len(every) == len(rset.extended_set())
+    a, b = list(fs._rewards(ns(shard="0/2"))), list(fs._rewards(ns(shard="1/2")))
+    assert not set(a) & set(b) and sorted(a + b) == sorted(every)
+    assert list(fs._rewards(ns(set="fidelity", only=["sparse", "seed"]))) == ["seed", "sparse"]
+    with pytest.raises(SystemExit):
+        fs._rewards(ns(only=["no_such_reward"]))
+
+
 # ------------------------------------------------------------------------------ choice rule
 def test_choice_picks_cheapest_qualifying():
     scores = [FidelityScore("cheap_noisy", 10, 0.75, -0.05, 0.95),    # lower bound not > 0
