@@ -8,10 +8,10 @@ per fidelity its measured cost and its Spearman rho with the truth (issue 27, it
     .venv/bin/python benchmarks/fidelity_sweep.py table [--md PATH]
 
 Common options: ``--preset laptop --setting random --workers 2 --out DIR --runs DIR``;
-``--steps K`` / ``--episodes E`` override every budget (a tiny proof run: write it elsewhere with
-``--out`` / ``--runs``, its recipe keys differ anyway); ``truth`` / ``train`` take
-``--only NAME ...`` / ``--shard K/N`` to restrict the rewards (two processes with ``--workers 1``
-and shards 0/2, 1/2 keep both cores busy, evaluations included).
+``--scale F`` / ``--episode-scale G`` multiply every K / E (a tiny proof run that keeps the
+fidelities apart: write it elsewhere with ``--out`` / ``--runs``; its recipe keys differ anyway);
+``truth`` / ``train`` take ``--only NAME ...`` / ``--shard K/N`` to restrict the rewards (two
+processes with ``--workers 1`` and shards 0/2, 1/2 keep both cores busy, evaluations included).
 
 **Ground truth** (``truth``): the preset's Stage III recipe at its final budget (laptop:
 ``ppo_crowd_e1`` / ``crowdnav_laptop_w64``, crowd curriculum ``0:5;20%:10;40%:20``, K3 = 2M), each
@@ -103,12 +103,14 @@ def load_params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def fidelity_cfg(params: dict[str, Any], spec: dict[str, Any], *, workers: int | None = None,
-                 steps: int | None = None, episodes: int | None = None):
-    """The RefineConfig of one fidelity (:data:`FIDELITIES` entry) of ``params``."""
+                 scale: float = 1.0, episode_scale: float = 1.0):
+    """The RefineConfig of one fidelity (:data:`FIDELITIES` entry) of ``params``; ``scale`` /
+    ``episode_scale`` multiply its K env-steps / E episodes (proof runs; rounded, at least 1)."""
     from evonav.search.fidelity import fidelity_config
 
-    cfg = fidelity_config(params, spec["base"], train_steps=steps or spec["steps"],
-                          train_seeds=spec["seeds"], eval_episodes=episodes or spec["episodes"],
+    cfg = fidelity_config(params, spec["base"], train_steps=max(1, round(spec["steps"] * scale)),
+                          train_seeds=spec["seeds"],
+                          eval_episodes=max(1, round(spec["episodes"] * episode_scale)),
                           workers=workers)
     ch: dict[str, Any] = {}
     hz = spec.get("horizon", "stage")
@@ -124,13 +126,13 @@ def fidelity_cfg(params: dict[str, Any], spec: dict[str, Any], *, workers: int |
 
 
 def truth_cfg(params: dict[str, Any], seeds=(0, 1), *, workers: int | None = None,
-              steps: int | None = None, episodes: int | None = None):
+              scale: float = 1.0, episode_scale: float = 1.0):
     """The ground truth: the Stage III recipe at its final budget (K3, E3), H = its training
     crowd size (laptop 20), full-length episodes, ``seeds``."""
     s3 = params["stage3"]
     return fidelity_cfg(params, dict(base="stage3", steps=int(s3["train_steps"]), seeds=tuple(seeds),
                                      episodes=int(s3["eval_episodes"])),
-                        workers=workers, steps=steps, episodes=episodes)
+                        workers=workers, scale=scale, episode_scale=episode_scale)
 
 
 def _rewards(args: argparse.Namespace) -> dict[str, str]:
@@ -166,8 +168,8 @@ def _measure(args, cfg, name: str) -> None:
 
 
 def cmd_truth(args: argparse.Namespace) -> None:
-    _measure(args, truth_cfg(load_params(args), args.seeds, workers=args.workers, steps=args.steps,
-                             episodes=args.episodes), "truth")
+    _measure(args, truth_cfg(load_params(args), args.seeds, workers=args.workers, scale=args.scale,
+                             episode_scale=args.episode_scale), "truth")
 
 
 def cmd_train(args: argparse.Namespace) -> None:
@@ -177,8 +179,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     if bad:
         raise SystemExit(f"unknown fidelities {bad}; see `list`")
     for n in names:
-        _measure(args, fidelity_cfg(params, FIDELITIES[n], workers=args.workers, steps=args.steps,
-                                    episodes=args.episodes), n)
+        _measure(args, fidelity_cfg(params, FIDELITIES[n], workers=args.workers, scale=args.scale,
+                                    episode_scale=args.episode_scale), n)
 
 
 def cmd_list(args: argparse.Namespace) -> None:
@@ -214,15 +216,15 @@ def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataF
     return pd.DataFrame(out, columns=["reward", "q", "SR", "CR", "failed_seeds", "cpu_s"])
 
 
-def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *, steps=None,
-                episodes=None, n_resamples: int = 2000, seed: int = 0
+def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *,
+                scale: float = 1.0, episode_scale: float = 1.0, n_resamples: int = 2000, seed: int = 0
                 ) -> tuple[pd.DataFrame, Any, dict[str, Any]]:
     """``(table, choice, truth_info)``: one row per fidelity (cost, rho with the truth and its
     interval, n rewards), the choice rule's verdict, and the truth's own coverage and
     seed-to-seed rho."""
     ext = extended_set()
     digests = {n: _digest(ext[n]) for n in names}
-    tcfg = truth_cfg(params, steps=steps, episodes=episodes)
+    tcfg = truth_cfg(params, scale=scale, episode_scale=episode_scale)
     truth = fidelity_rows(store, tcfg, digests).set_index("reward")
     trows = store.rows(recipe_key(tcfg))
     trows = trows[trows["digest"].isin(set(digests.values()))]
@@ -235,7 +237,7 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
             "truth_rewards": len(truth), "of": len(names), "truth_seed_rho": seed_rho}
     out, scores = [], []
     for name, spec in FIDELITIES.items():
-        cfg = fidelity_cfg(params, spec, steps=steps, episodes=episodes)
+        cfg = fidelity_cfg(params, spec, scale=scale, episode_scale=episode_scale)
         f = fidelity_rows(store, cfg, digests).set_index("reward")
         j = f.join(truth[["q"]].rename(columns={"q": "q_truth"}), how="inner")
         rho, lo, hi = (rho_ci(j["q"], j["q_truth"], n_resamples=n_resamples, seed=seed)
@@ -260,7 +262,8 @@ def cmd_table(args: argparse.Namespace) -> None:
     params = load_params(args)
     store = _store(args)
     names = list(FIDELITY_SET)
-    table, choice, info = sweep_table(store, params, names, steps=args.steps, episodes=args.episodes,
+    table, choice, info = sweep_table(store, params, names, scale=args.scale,
+                                      episode_scale=args.episode_scale,
                                       n_resamples=args.bootstrap, seed=args.seed)
     t = table.copy()
     t["rho [95% CI]"] = [f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else "n/a"
@@ -304,8 +307,9 @@ def main(argv=None) -> None:
     ap.add_argument("--preset", default="laptop")
     ap.add_argument("--setting", default="random")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=None, help="override every K (proof runs)")
-    ap.add_argument("--episodes", type=int, default=None, help="override every E (proof runs)")
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply every K (proof runs)")
+    ap.add_argument("--episode-scale", type=float, default=1.0,
+                    help="multiply every E (proof runs)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list")
     a = sub.add_parser("truth")

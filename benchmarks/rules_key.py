@@ -193,8 +193,8 @@ def cmd_table(args: argparse.Namespace) -> None:
         doc.write_text(head + MARKER + "\n\n" + "\n".join(text))
 
 
-def truth_q(store_dir: str | Path, preset: str, setting: str, seeds, *, steps: int | None = None,
-            episodes: int | None = None) -> pd.Series:
+def truth_q(store_dir: str | Path, preset: str, setting: str, seeds, *, scale: float = 1.0,
+            episode_scale: float = 1.0) -> pd.Series:
     """The truth q per reward name of the extended set: mean over ``seeds`` of the stored
     outcome rows of the fidelity sweep's truth recipe (rewards missing a seed are left out)."""
     import fidelity_sweep as fs
@@ -203,7 +203,7 @@ def truth_q(store_dir: str | Path, preset: str, setting: str, seeds, *, steps: i
     from evonav.search.population import source_digest
 
     params = fs.load_params(argparse.Namespace(preset=preset, setting=setting))
-    cfg = fs.truth_cfg(params, tuple(seeds), steps=steps, episodes=episodes)
+    cfg = fs.truth_cfg(params, tuple(seeds), scale=scale, episode_scale=episode_scale)
     rows = OutcomeStore(store_dir).rows(recipe_key(cfg))
     rows = rows[rows["seed"].isin(cfg.train_seeds)]
     out = {}
@@ -218,8 +218,8 @@ def cmd_oos(args: argparse.Namespace) -> None:
     from key_choice import oos_table
 
     score = pd.read_csv(Path(args.out) / "score1.csv").set_index("reward")
-    q = truth_q(args.store, args.preset, args.setting, args.truth_seeds, steps=args.truth_steps,
-                episodes=args.truth_episodes)
+    q = truth_q(args.store, args.preset, args.setting, args.truth_seeds, scale=args.truth_scale,
+                episode_scale=args.truth_episode_scale)
     split = split_halves()
     missing = [r for r in split["selection"] + split["heldout"] if r not in score.index]
     if missing:
@@ -287,9 +287,10 @@ def main() -> None:
     d.add_argument("--preset", default="laptop")
     d.add_argument("--setting", default="random")
     d.add_argument("--truth-seeds", type=int, nargs="+", default=[0, 1])
-    d.add_argument("--truth-steps", type=int, default=None,
-                   help="the --steps of a proof run of fidelity_sweep.py truth (default: K3)")
-    d.add_argument("--truth-episodes", type=int, default=None, help="likewise --episodes")
+    d.add_argument("--truth-scale", type=float, default=1.0,
+                   help="the --scale of a proof run of fidelity_sweep.py truth (default: 1, K3)")
+    d.add_argument("--truth-episode-scale", type=float, default=1.0,
+                   help="likewise its --episode-scale")
     d.add_argument("--bootstrap", type=int, default=2000)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--md", default=None, help="write the table here (and a .csv beside it)")

@@ -209,6 +209,20 @@ def test_truth_is_the_proxy_consistency_stage3_recipe():
     assert truth.horizon_steps is None and truth.crowd is not None and truth.train_seeds == (0, 1)
     _, cfg3 = pc._configs(with_setting(params, "random"))
     assert recipe_key(cfg3) == recipe_key(truth)
+    # every fidelity has its own recipe or shares one only with its seed variants; a scaled
+    # (proof) run keeps them apart and away from the real ones
+    for scale in (1.0, 0.01):
+        keys = {n: recipe_key(fs.fidelity_cfg(params, f, scale=scale, episode_scale=0.1))
+                for n, f in fs.FIDELITIES.items()}
+        keys["truth"] = recipe_key(fs.truth_cfg(params, scale=scale, episode_scale=0.1))
+        groups = {}
+        for n, k in keys.items():
+            groups.setdefault(k, []).append(n)
+        assert sorted(map(sorted, groups.values())) == sorted(
+            [["a2c_40k", "a2c_40k_x2", "a2c_40k_x3"], ["ppo_250k", "ppo_250k_x2"]]
+            + [[n] for n in keys if n not in ("a2c_40k", "a2c_40k_x2", "a2c_40k_x3", "ppo_250k",
+                                              "ppo_250k_x2")])
+    assert recipe_key(fs.truth_cfg(params, scale=0.01)) != recipe_key(truth)
 
 
 def test_sweep_table_scores_and_chooses(tmp_path):
@@ -241,8 +255,8 @@ def test_sweep_table_scores_and_chooses(tmp_path):
 def test_tiny_real_training_through_the_project_path(tmp_path):
     """One real tiny A2C training and evaluation through default_train / default_evaluate."""
     args = argparse.Namespace(preset="laptop", setting="random")
-    cfg = fs.fidelity_cfg(fs.load_params(args), fs.FIDELITIES["a2c_40k"], workers=1, steps=500,
-                          episodes=2)
+    cfg = fs.fidelity_cfg(fs.load_params(args), fs.FIDELITIES["a2c_40k"], workers=1, scale=0.0125,
+                          episode_scale=0.04)
     store = OutcomeStore(tmp_path / "out")
     rows = measure_per_seed(cfg, {"seed": rset.extended_set()["seed"]}, store, tmp_path / "runs")
     assert len(rows) == 1 and rows[0]["ok"] and rows[0]["episodes"] == 2
