@@ -188,7 +188,8 @@ def cmd_list(args: argparse.Namespace) -> None:
     n = len(FIDELITY_SET)
     rows = []
     for name, spec in {**FIDELITIES, "truth": None}.items():
-        cfg = (truth_cfg(params) if spec is None else fidelity_cfg(params, spec))
+        sc = dict(scale=args.scale, episode_scale=args.episode_scale)
+        cfg = truth_cfg(params, **sc) if spec is None else fidelity_cfg(params, spec, **sc)
         k = len(cfg.train_seeds)
         per = k * cfg.train_steps * RATE[cfg.stage]
         rows.append({"fidelity": name, "recipe": recipe_key(cfg), "seeds": k,
@@ -217,14 +218,15 @@ def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataF
 
 
 def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *,
-                scale: float = 1.0, episode_scale: float = 1.0, n_resamples: int = 2000, seed: int = 0
+                scale: float = 1.0, episode_scale: float = 1.0, truth_seeds=(0, 1),
+                n_resamples: int = 2000, seed: int = 0
                 ) -> tuple[pd.DataFrame, Any, dict[str, Any]]:
     """``(table, choice, truth_info)``: one row per fidelity (cost, rho with the truth and its
     interval, n rewards), the choice rule's verdict, and the truth's own coverage and
     seed-to-seed rho."""
     ext = extended_set()
     digests = {n: _digest(ext[n]) for n in names}
-    tcfg = truth_cfg(params, scale=scale, episode_scale=episode_scale)
+    tcfg = truth_cfg(params, tuple(truth_seeds), scale=scale, episode_scale=episode_scale)
     truth = fidelity_rows(store, tcfg, digests).set_index("reward")
     trows = store.rows(recipe_key(tcfg))
     trows = trows[trows["digest"].isin(set(digests.values()))]
@@ -249,7 +251,9 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
                     "rho": rho, "lo": lo, "hi": hi})
         if len(j) >= 3:
             scores.append(FidelityScore(name, cpu, rho, lo, hi, len(j)))
-    return pd.DataFrame(out), choose_fidelity(scores), info
+    # only fidelities measured on every reward that has a truth compete (an unfinished run
+    # cannot win on a subset)
+    return pd.DataFrame(out), choose_fidelity(scores, min_n=max(len(truth), 3)), info
 
 
 def _digest(source: str) -> str:
@@ -264,13 +268,15 @@ def cmd_table(args: argparse.Namespace) -> None:
     names = list(FIDELITY_SET)
     table, choice, info = sweep_table(store, params, names, scale=args.scale,
                                       episode_scale=args.episode_scale,
+                                      truth_seeds=args.truth_seeds,
                                       n_resamples=args.bootstrap, seed=args.seed)
     t = table.copy()
     t["rho [95% CI]"] = [f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else "n/a"
                          for r, lo, hi in zip(t["rho"], t["lo"], t["hi"])]
     sr = info["truth_seed_rho"]
     text = [f"# Fidelity sweep: Spearman of each fidelity's q with the ground truth", "",
-            f"Ground truth: {info['truth']} (recipe {info['truth_recipe']}), seeds 0 and 1; truth "
+            f"Ground truth: {info['truth']} (recipe {info['truth_recipe']}), seeds "
+            f"{' and '.join(map(str, args.truth_seeds))}; truth "
             f"q = SR - CR at H = {truth_cfg(params).human_nums[0]}, mean of the seeds; measured for "
             f"{info['truth_rewards']} of the {info['of']} rewards of the fidelity set. A "
             f"fidelity's q: SR - CR at its own evaluated H, mean over its seeds. rho: Spearman over "
@@ -279,8 +285,9 @@ def cmd_table(args: argparse.Namespace) -> None:
             f"all its seeds + its evaluation, median over the rewards (the first evaluation of a "
             f"process also pays its warm-up); a training shared by several fidelities counts in "
             f"full for each.",
-            "", (f"Truth seed 0 vs seed 1: rho {sr[0]:.2f} [{sr[1]:.2f}, {sr[2]:.2f}] (a ceiling on "
-                 f"what any fidelity can reach)." if sr else "Truth seed 0 vs seed 1: n/a."), "",
+            "", (f"Truth, first seed vs second: rho {sr[0]:.2f} [{sr[1]:.2f}, {sr[2]:.2f}] (a "
+                 f"ceiling on what any fidelity can reach)." if sr
+                 else "Truth, first seed vs second: n/a."), "",
             t[["fidelity", "what", "seeds", "H", "n", "CPU-s per reward", "rho [95% CI]",
                "recipe"]].to_markdown(index=False), "",
             f"**Choice** (cheapest with rho lower bound > 0 and rho >= 0.6): "
@@ -325,6 +332,7 @@ def main(argv=None) -> None:
     c = sub.add_parser("table")
     c.add_argument("--md", default=None)
     c.add_argument("--bootstrap", type=int, default=2000)
+    c.add_argument("--truth-seeds", type=int, nargs="+", default=[0, 1])
     c.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     {"list": cmd_list, "truth": cmd_truth, "train": cmd_train, "table": cmd_table}[args.cmd](args)

@@ -104,9 +104,11 @@ def choose_key(score_sel: pd.DataFrame, q_sel: pd.Series, keys: Sequence[str],
     good = [k for k in tied if props[k]["seed_off_ceiling"] and props[k]["safety_not_penalised"]]
     if good:
         key = max(good, key=lambda k: (sel[k][0], -list(keys).index(k)))
-        why = (f"{key}: within the interval of the best ({best}, rho {sel[best][0]:.2f} "
-               f"[{sel[best][1]:.2f}, {sel[best][2]:.2f}]) and the best of the {len(good)} tied "
-               f"key(s) that keep the seed off the ceiling and do not penalise a safety term")
+        b = sel[best]
+        ci = f"[{b[1]:.2f}, {b[2]:.2f}]" if np.isfinite(b[1]) else "[no interval]"
+        why = (f"{key}: within the interval of the best ({best}, rho {b[0]:.2f} {ci}) and the "
+               f"best of the {len(good)} tied key(s) that keep the seed off the ceiling and do "
+               f"not penalise a safety term")
         if key == best:
             why = (f"{key}: the highest rho on the selection half, and it keeps the seed off the "
                    f"ceiling and does not penalise a safety term")

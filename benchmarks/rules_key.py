@@ -225,11 +225,22 @@ def cmd_oos(args: argparse.Namespace) -> None:
     if missing:
         raise SystemExit(f"score1.csv lacks {missing}: run `score --set extended` first")
     keys = list(KEYS)
-    table, choice = oos_table(score, q, split, keys, n_resamples=args.bootstrap, seed=args.seed)
-    swapped, sw = oos_table(score, q, {"selection": split["heldout"], "heldout": split["selection"]},
-                            keys, n_resamples=args.bootstrap, seed=args.seed)
+    try:
+        table, choice = oos_table(score, q, split, keys, n_resamples=args.bootstrap, seed=args.seed)
+    except ValueError as e:
+        raise SystemExit(f"no out-of-sample choice: {e} ({len(q)} rewards with a truth)") from None
+    try:
+        swapped, sw = oos_table(score, q, {"selection": split["heldout"],
+                                           "heldout": split["selection"]},
+                                keys, n_resamples=args.bootstrap, seed=args.seed)
+    except ValueError as e:
+        swapped, sw = None, str(e)
     row = table.set_index("key").loc[choice.key]
-    fmt = lambda r, lo, hi: f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else "n/a"  # noqa: E731
+    def fmt(r: float, lo: float, hi: float) -> str:
+        if not np.isfinite(r):
+            return "n/a"
+        return f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else f"{r:.2f} [no interval]"
+
     cis = {c: [fmt(*x) for x in zip(table[f"{c} rho"], table[f"{a} lo"], table[f"{a} hi"])]
            for c, a in (("selection", "sel"), ("held-out", "held"))}
     t = pd.DataFrame({"key": table["key"], "selection rho [95% CI]": cis["selection"],
@@ -247,8 +258,9 @@ def cmd_oos(args: argparse.Namespace) -> None:
             f"**Chosen on the selection half: {choice.key}** -- {choice.reason}. "
             f"Held-out Spearman: **{fmt(row['held-out rho'], row['held lo'], row['held hi'])}**.", "",
             t.to_markdown(index=False), "",
-            f"Check, halves swapped: the rule picks {sw.key}; its Spearman on the other half is "
-            f"{fmt(*swapped.set_index('key').loc[sw.key, ['held-out rho', 'held lo', 'held hi']])}.", "",
+            (f"Check, halves swapped: the rule picks {sw.key}; its Spearman on the other half is "
+             f"{fmt(*swapped.set_index('key').loc[sw.key, ['held-out rho', 'held lo', 'held hi']])}."
+             if swapped is not None else f"Check, halves swapped: n/a ({sw})."), "",
             f"Selection half: {', '.join(split['selection'])}", "",
             f"Held-out half: {', '.join(split['heldout'])}", ""]
     print("\n".join(text))

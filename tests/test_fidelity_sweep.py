@@ -75,7 +75,7 @@ def test_reward_selection_shards_and_order():
 
 # ------------------------------------------------------------------------------ choice rule
 def test_choice_picks_cheapest_qualifying():
-    scores = [FidelityScore("cheap_noisy", 10, 0.75, -0.05, 0.95),    # lower bound not > 0
+    scores = [FidelityScore("cheap_noisy", 10, 0.75, -0.05, 0.95),  # lower bound not > 0
               FidelityScore("cheap_weak", 12, 0.55, 0.10, 0.80),      # rho below 0.6
               FidelityScore("mid", 40, 0.62, 0.05, 0.85),             # qualifies, cheapest
               FidelityScore("dear", 200, 0.90, 0.70, 0.97),           # qualifies, better, dearer
@@ -84,6 +84,12 @@ def test_choice_picks_cheapest_qualifying():
     assert c.qualifies and c.name == "mid" and c.qualifying == ("mid", "dear")
     assert not qualifies(scores[0]) and not qualifies(scores[1]) and qualifies(scores[3])
     assert choose_fidelity(scores[:1] + scores[3:]).name == "dear"
+    # an unfinished fidelity (fewer rewards) is not eligible, however cheap
+    partial = [FidelityScore("partial", 5, 0.95, 0.5, 0.99, n=6),
+               FidelityScore("full", 40, 0.7, 0.2, 0.9, n=16)]
+    c = choose_fidelity(partial, min_n=16)
+    assert c.name == "full" and "1 with fewer than 16 rewards" in c.reason
+    assert choose_fidelity(partial).name == "partial"
 
 
 def test_choice_reports_none_qualifies():

@@ -59,9 +59,14 @@ def qualifies(s: FidelityScore, *, min_rho: float = MIN_RHO, min_lo: float = MIN
 
 
 def choose_fidelity(scores: Iterable[FidelityScore], *, min_rho: float = MIN_RHO,
-                    min_lo: float = MIN_LO) -> FidelityChoice:
-    """The cheapest qualifying fidelity, or the best one found (see the module docstring)."""
+                    min_lo: float = MIN_LO, min_n: int = 0) -> FidelityChoice:
+    """The cheapest qualifying fidelity, or the best one found (see the module docstring).
+    Fidelities measured on fewer than ``min_n`` rewards (an unfinished sweep) are not eligible;
+    the reason counts them."""
     scores = [s for s in scores if _finite(s.cpu_s)]
+    short = [s for s in scores if s.n < min_n]
+    scores = [s for s in scores if s.n >= min_n]
+    note = f" ({len(short)} with fewer than {min_n} rewards not eligible)" if short else ""
     ok = sorted((s for s in scores if qualifies(s, min_rho=min_rho, min_lo=min_lo)),
                 key=lambda s: (s.cpu_s, -s.rho, s.name))
     bar = f"lower bound > {min_lo:g} and rho >= {min_rho:g}"
@@ -70,16 +75,17 @@ def choose_fidelity(scores: Iterable[FidelityScore], *, min_rho: float = MIN_RHO
         return FidelityChoice(c.name, True, tuple(s.name for s in ok),
                               f"{c.name}: the cheapest of {len(ok)} fidelities with {bar} "
                               f"(rho {c.rho:.2f} [{c.lo:.2f}, {c.hi:.2f}], {c.cpu_s:.0f} CPU-s "
-                              f"per reward)")
+                              f"per reward, n = {c.n}){note}")
     defined = [s for s in scores if _finite(s.rho)]
     if not defined:
-        return FidelityChoice(None, False, (), "no fidelity has a defined rho")
+        return FidelityChoice(None, False, (), f"no fidelity has a defined rho{note}")
     best = sorted(defined, key=lambda s: (-s.rho, -(s.lo if _finite(s.lo) else -math.inf),
                                           s.cpu_s, s.name))[0]
     lo = f"{best.lo:.2f}" if _finite(best.lo) else "n/a"
     return FidelityChoice(best.name, False, (),
                           f"none qualifies ({bar}); best found: {best.name} (rho "
-                          f"{best.rho:.2f}, lower bound {lo}, {best.cpu_s:.0f} CPU-s per reward)")
+                          f"{best.rho:.2f}, lower bound {lo}, {best.cpu_s:.0f} CPU-s per reward, "
+                          f"n = {best.n}){note}")
 
 
 __all__ = ["MIN_LO", "MIN_RHO", "FidelityScore", "FidelityChoice", "qualifies", "choose_fidelity"]
