@@ -41,16 +41,40 @@ def _copy(src: Path, dst: Path, copied: list[str]) -> None:
         copied.append(dst.name)
 
 
-def _stage_times(out: Path) -> pd.DataFrame:
+def _training_cpu(folder: Path) -> float | None:
+    """CPU seconds of a stage's trainings, which run in worker processes its ``run.json`` does
+    not count: the search stages' ``metrics.json`` (``train_cpu_s``), the final stages'
+    ``tidy.csv`` (one value per run)."""
+    m = folder / "metrics.json"
+    if m.is_file():
+        v = json.loads(m.read_text()).get("train_cpu_s")
+        if v is not None:
+            return float(v)
+    t = folder / "tidy.csv"
+    if t.is_file():
+        d = pd.read_csv(t)
+        if "train_cpu_s" in d and "run_key" in d:
+            return float(d.drop_duplicates("run_key")["train_cpu_s"].sum())
+    return None
+
+
+def _stage_times(run_root: Path) -> pd.DataFrame:
+    """One row per stage run (``run.json`` under ``out/`` and ``data/trajectories/``, not the
+    protocol's or a search's per-run folders): wall, the stage process's CPU, its trainings' CPU."""
     rows = []
-    for rj in sorted(out.glob("**/run.json")):
-        if "runs" in rj.relative_to(out).parts[:-1] and rj.parent.name.startswith("seed"):
-            continue  # the protocol's per-run folders
+    found = [*sorted((run_root / "out").glob("**/run.json")),
+             *sorted((run_root / "data" / "trajectories").glob("*/run.json"))]
+    for rj in found:
+        rel = rj.parent.relative_to(run_root)
+        if "runs" in rel.parts:
+            continue  # the protocol's per-run folders, a replicated search's stages
         d = json.loads(rj.read_text())
-        rows.append({"folder": str(rj.parent.relative_to(out.parent)), "stage": d.get("stage"),
-                     "status": d.get("status"), "started": d.get("started"),
-                     "ended": d.get("ended"), "wall_s": d.get("wall_s"),
-                     "cpu_s": round(float(d.get("cpu_s") or 0) + float(d.get("cpu_children_s") or 0), 1)})
+        cpu = float(d.get("cpu_s") or 0) + float(d.get("cpu_children_s") or 0)
+        tr = _training_cpu(rj.parent)
+        rows.append({"folder": str(rel), "stage": d.get("stage"), "status": d.get("status"),
+                     "started": d.get("started"), "ended": d.get("ended"),
+                     "wall_s": d.get("wall_s"), "cpu_s": round(cpu, 1),
+                     "training_cpu_s": None if tr is None else round(tr, 1)})
     return pd.DataFrame(rows).sort_values("started") if rows else pd.DataFrame()
 
 
@@ -99,7 +123,7 @@ def snapshot(run_root: Path, dst: Path, settings: list[str]) -> list[str]:
                       ("metrics.json", "metrics_table_main.json")):
         _copy(tm / name, dst / (new or name), copied)
     _copy(run_root / "params.yaml", dst / "params.yaml", copied)
-    times = _stage_times(out)
+    times = _stage_times(run_root)
     if len(times):
         times.to_csv(dst / "stage_times.csv", index=False)
         copied.append("stage_times.csv")
@@ -110,6 +134,56 @@ def snapshot(run_root: Path, dst: Path, settings: list[str]) -> list[str]:
     return copied
 
 
+def summary_md(dst: Path, settings: list[str]) -> str:
+    """Markdown tables generated from a snapshot folder: the stages' wall and CPU time, each
+    search's spend against the budget, and SR per H of every learned row (mean ± std over
+    training seeds, percent)."""
+    lines = []
+    t = pd.read_csv(dst / "stage_times.csv") if (dst / "stage_times.csv").is_file() else None
+    if t is not None and len(t):
+        lines += ["| stage run | started (UTC) | wall | stage process CPU-s | its trainings' CPU-s | status |",
+                  "|---|---|---|---|---|---|"]
+        for _, r in t.iterrows():
+            tr = r.get("training_cpu_s")
+            lines.append(f"| `{r['folder']}` | {str(r['started'])[11:19]} | "
+                         f"{float(r['wall_s']) / 60:.1f} min | {float(r['cpu_s']):,.0f} | "
+                         f"{'–' if pd.isna(tr) else format(float(tr), ',.0f')} | {r['status']} |")
+        cpu = t["cpu_s"].sum() + t["training_cpu_s"].fillna(0).sum()
+        lines += ["", f"Sum of the stage runs: {t['wall_s'].sum() / 3600:.2f} h wall, "
+                      f"{cpu / 3600:.2f} CPU-h (stage processes and their trainings).", ""]
+    rows = []
+    for s in settings:
+        for st in SEARCH[1:]:
+            p = dst / f"metrics_{st}_{s}.json"
+            if not p.is_file():
+                continue
+            m = json.loads(p.read_text())
+            b = m.get("budget") or {}
+            rows.append(f"| {s} | {st} | {int(m.get('env_steps') or 0):,} | "
+                        f"{format(int(b['budget_env_steps']), ',') if b.get('budget_env_steps') else '–'} | "
+                        f"{float(m.get('train_cpu_s') or 0):,.0f} | {m.get('best_id')} |")
+    if rows:
+        lines += ["| setting | search stage | env-steps trained | budget | training CPU-s | winner |",
+                  "|---|---|---|---|---|---|", *rows, ""]
+    frames = [pd.read_csv(f) for f in sorted(dst.glob("tidy_*.csv"))
+              if not f.name.startswith("tidy_ablation")]
+    if not frames:
+        return "\n".join(lines) + "\n"
+    tidy = pd.concat(frames, ignore_index=True)
+    tidy = tidy[tidy["setting"].isin(settings)]
+    hs = sorted(tidy["H"].unique())
+    lines += ["| setting | row | K (env-steps) | " + " | ".join(f"SR at H = {h}" for h in hs) + " |",
+              "|---|---|---|" + "---|" * len(hs)]
+    for (s, label), g in tidy.groupby(["setting", "label"], sort=False):
+        cells = []
+        for h in hs:
+            v = 100 * g[g["H"] == h]["SR"].to_numpy(dtype=float)
+            cells.append(f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if len(v) > 1 else
+                         (f"{v.mean():.1f}" if len(v) else "–"))
+        lines.append(f"| {s} | {label} | {int(g['train_steps'].iloc[0]):,} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_root", type=Path)
@@ -117,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settings", nargs="+", default=["random", "no_random"])
     a = ap.parse_args(argv)
     files = snapshot(a.run_root, a.dst, a.settings)
-    print(f"{a.dst}: {len(files)} files")
+    (a.dst / "summary.md").write_text(summary_md(a.dst, a.settings))
+    print(f"{a.dst}: {len(files) + 1} files")
     return 0
 
 
