@@ -12,7 +12,7 @@ sim:                      # evonav.sim.SimConfig overrides on top of each settin
   max_human_num: 20
 
 eval:                     # evaluation of classical and trained policies on the fixed test manifest
-  episodes: 100
+  episodes: 500           # E of the SF / ORCA rows (test manifest), as final_eval.episodes for the learned rows (issue 26: E = 500 at every preset but smoke)
   human_num: 20
   batch_size: 128         # env slots stepped together in every trained-policy evaluation (speed and memory only: results do not depend on it)
 
