@@ -137,7 +137,8 @@ def _final(a: Acc, params: Mapping[str, Any], keys: Sequence[str], settings: int
         m = methods[k]
         batch.append((m, cfg.steps_for(m)))
     n_runs = settings * len(cfg.train_seeds)
-    a.train_many([(n_runs, steps, Recipe(algo, m.policy, int(cfg.train_human_num), dev))
+    a.train_many([(n_runs, steps, Recipe(algo, m.policy, int(cfg.train_human_num), dev,
+                                         candidate=m.reward.startswith("file:")))
                   for m, steps in batch], cfg.workers)
     for m, _ in batch:
         a.evaluate(n_runs * cfg.episodes * len(cfg.human_nums), m.policy)
@@ -151,7 +152,7 @@ def _ablation(a: Acc, params: Mapping[str, Any]) -> None:
     ev = methods["evonav"]
     new = [r for r in rows if r in ("stage1", "stage1_2")]
     rec = Recipe(cfg.algo, ev.policy,
-                 int(cfg.train_human_num), resolve_device(cfg.device, a.machine))
+                 int(cfg.train_human_num), resolve_device(cfg.device, a.machine), candidate=True)
     n = len(new) * len(cfg.train_seeds)
     a.train(n, cfg.steps_for(ev), rec, cfg.workers)
     a.evaluate(n * cfg.episodes * len(cfg.human_nums), ev.policy)
@@ -173,7 +174,7 @@ def _proxy(a: Acc, params: Mapping[str, Any]) -> None:
                               train_seeds=b["train_seeds"], eval_episodes=int(b["eval_episodes"]),
                               workers=pc.get("workers"))
         rec = Recipe(cfg.algo, str(cfg.policy),
-                     int(cfg.human_nums[0]), resolve_device(cfg.device, a.machine))
+                     int(cfg.human_nums[0]), resolve_device(cfg.device, a.machine), candidate=True)
         a.train(n * len(cfg.train_seeds), cfg.train_steps, rec, cfg.workers)
         a.evaluate(n * len(cfg.train_seeds) * cfg.eval_episodes, rec.policy)
 
@@ -223,8 +224,8 @@ def _replication(a: Acc, params: Mapping[str, Any]) -> int:
                     st, lambda acc, p, st=st: refine(acc, p, st))(a, params)
         a.p.notes.clear()
         meth = fm[m]
-        a.train(n, cfg.steps_for(meth), Recipe(cfg.algo, meth.policy, int(cfg.train_human_num), dev),
-                cfg.workers)
+        a.train(n, cfg.steps_for(meth), Recipe(cfg.algo, meth.policy, int(cfg.train_human_num), dev,
+                                               candidate=True), cfg.workers)
         a.evaluate(n * cfg.episodes * len(cfg.human_nums), meth.policy)
     a.p.notes.append(f"{', '.join(methods)}: {n} search seed(s) each (the main search's counts "
                      "per seed), each winner trained once by the final protocol")

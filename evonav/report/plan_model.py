@@ -38,12 +38,15 @@ class Machine:
 @dataclass(frozen=True)
 class Recipe:
     """How one training runs: algorithm (a preset name or a dict of fields) and policy presets,
-    training crowd size, device (``cpu`` | ``cuda``, ``auto`` resolved for the machine)."""
+    training crowd size, device (``cpu`` | ``cuda``, ``auto`` resolved for the machine),
+    ``candidate``: the reward is a candidate's code (called through ``GuardedReward`` at every
+    env-step; priced at the ``train_cpu_candidate`` rate where one is measured)."""
 
     algo: Any
     policy: str
     human_num: int
     device: str
+    candidate: bool = False
 
     def name(self) -> str:
         """The algorithm's preset name for the rate lookup (a dict: its ``preset``, else ``*``)."""
@@ -108,7 +111,7 @@ class Acc:
                 t = k / self.rates.train_gpu(rec.name(), rec.policy, rec.human_num)
                 self.gpu_s += n * t
             else:
-                t = k / self.rates.train_cpu(rec.name(), rec.policy, rec.human_num)
+                t = k / self.rates.train_cpu(rec.name(), rec.policy, rec.human_num, rec.candidate)
             self.cpu_s += n * t
             times.append((n, t))
         if not times:
@@ -167,7 +170,8 @@ def refine_recipe(params: Mapping[str, Any], stage: str, machine: Machine) -> tu
     from evonav.search import stage2, stage3
 
     cfg = (stage2 if stage == "stage2" else stage3).config_from_params(params)
-    return cfg, Recipe(cfg.algo, str(cfg.policy), int(cfg.human_nums[0]), resolve_device(cfg.device, machine))
+    return cfg, Recipe(cfg.algo, str(cfg.policy), int(cfg.human_nums[0]),
+                       resolve_device(cfg.device, machine), candidate=True)
 
 
 def baseline_recipe(params: Mapping[str, Any], stage: str, machine: Machine) -> tuple[dict, Recipe]:
@@ -177,7 +181,7 @@ def baseline_recipe(params: Mapping[str, Any], stage: str, machine: Machine) -> 
     s3, g = dict(params.get("stage3") or {}), dict(params.get(stage) or {})
     r = {k: g.get(k, s3.get(k)) for k in (*RECIPE_KEYS, "device")}
     return r, Recipe(r["algo"] or "ppo_laptop", str(r["policy"] or "crowdnav_laptop"),
-                     _h(params, r), resolve_device(r["device"], machine))
+                     _h(params, r), resolve_device(r["device"], machine), candidate=True)
 
 
 def final_recipe(params: Mapping[str, Any], machine: Machine) -> tuple[Any, Any]:

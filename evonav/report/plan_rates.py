@@ -85,15 +85,27 @@ class Rates:
         self._use(rows[:1])
         return rows[0].value
 
-    def train_cpu(self, algo: str, policy: str, human_num: int) -> float:
+    def train_cpu(self, algo: str, policy: str, human_num: int, candidate: bool = False) -> float:
         """env-steps per CPU-second of a training of ``policy`` with ``algo`` at ``human_num``
         humans: the row at that H, else linear in H between the nearest rows below and above,
-        else the nearest row; no row of this algo: the policy's rows of another algo."""
+        else the nearest row; no row of this algo: the policy's rows of another algo.
+        ``candidate``: the reward is a candidate's code; its ``train_cpu_candidate`` rows of this
+        algo and policy when there are any, else the ``train_cpu`` rows (measured with the
+        built-in reward, or, for the A2C proxy, with the candidates themselves)."""
+        if candidate:
+            rows = [r for r in self._pick("train_cpu_candidate", algo, policy)
+                    if r.algo == algo and r.policy == policy]
+            if rows:
+                return self._by_h(rows, human_num)
         rows = [r for r in self._pick("train_cpu", algo, policy) if r.algo == algo] \
             or [r for r in self._pick("train_cpu", policy=policy) if r.policy == policy]
         if not rows:
             self.missing.add(f"train_cpu {algo}/{policy}")
             return math.nan
+        return self._by_h(rows, human_num)
+
+    def _by_h(self, rows: list[Rate], human_num: int) -> float:
+        """The rate at ``human_num`` from rows of one recipe (see :meth:`train_cpu`)."""
         by_h = sorted(((int(r.human_num), r) for r in rows), key=lambda t: t[0])
         exact = [r for h, r in by_h if h == human_num]
         if exact:
