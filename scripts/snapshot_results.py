@@ -102,7 +102,10 @@ def _episodes(run_root: Path, tidy: pd.DataFrame) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def snapshot(run_root: Path, dst: Path, settings: list[str]) -> list[str]:
+def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "table_main"
+             ) -> list[str]:
+    """Copy the files listed in the module docstring; ``table_dir``: the ``table_main`` output
+    folder under ``out/`` (another one when the table was made by hand from a partial run)."""
     out = run_root / "out"
     copied: list[str] = []
     dst.mkdir(parents=True, exist_ok=True)
@@ -117,7 +120,7 @@ def snapshot(run_root: Path, dst: Path, settings: list[str]) -> list[str]:
             _copy(out / st / s / "tidy.csv", dst / f"tidy_{st}_{s}.csv", copied)
     _copy(out / "baselines_learned" / "tidy.csv", dst / "tidy_baselines_learned.csv", copied)
     _copy(out / "baselines_classical" / "summary.csv", dst / "classical_summary.csv", copied)
-    tm = out / "table_main"
+    tm = out / table_dir
     for name, new in (("main_table.csv", None), ("main_table.md", None), ("per_h.csv", None),
                       ("claims.md", "claims_run.md"), ("bars.png", "main_table_bars.png"),
                       ("metrics.json", "metrics_table_main.json")):
@@ -189,8 +192,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run_root", type=Path)
     ap.add_argument("dst", type=Path)
     ap.add_argument("--settings", nargs="+", default=["random", "no_random"])
+    ap.add_argument("--table-dir", default="table_main",
+                    help="the main table's folder under out/ (default table_main)")
     a = ap.parse_args(argv)
-    files = snapshot(a.run_root, a.dst, a.settings)
+    files = snapshot(a.run_root, a.dst, a.settings, a.table_dir)
     (a.dst / "summary.md").write_text(summary_md(a.dst, a.settings))
     print(f"{a.dst}: {len(files) + 1} files")
     return 0

@@ -142,13 +142,16 @@ def test_update_readme_replaces_only_the_block(tmp_path):
         C.update_readme(tmp_path / "plain.md", "x")
 
 
-def test_committed_laptop_readme_claims_are_generated():
+@pytest.mark.parametrize("name", ["laptop", "laptop-h20"])
+def test_committed_laptop_readme_claims_are_generated(name):
     """The results README's comparisons are the generator's output on the committed snapshot,
     and no comparison is stated outside the block."""
-    folder = REPO / "docs/results/laptop"
+    folder = REPO / "docs/results" / name
     text = (folder / "README.md").read_text()
     block = C.snapshot_block(folder)
-    assert block in text, "run: python -m evonav.report.claims docs/results/laptop"
+    assert block in text, f"run: python -m evonav.report.claims docs/results/{name}"
+    if (folder / C.SNAPSHOT_EPISODES).is_file():  # a snapshot with its episodes reads paired
+        assert "paired bootstrap over the shared test scenarios" in block
     outside = text.replace(block, "")
     for phrase in (" beats ", "within noise", "best SR", "ahead of", "well above", "is best",
                    "the best row"):
