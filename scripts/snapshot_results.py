@@ -132,7 +132,8 @@ def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "t
         copied.append("stage_times.csv")
     tidy = pd.concat([pd.read_csv(dst / f) for f in sorted(copied) if f.startswith("tidy_")],
                      ignore_index=True)
-    _episodes(run_root, tidy).to_csv(dst / "episodes.csv.gz", index=False)
+    _episodes(run_root, tidy).to_csv(dst / "episodes.csv.gz", index=False,
+                                     compression={"method": "gzip", "mtime": 0})  # same bytes each time
     copied.append("episodes.csv.gz")
     return copied
 
