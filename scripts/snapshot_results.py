@@ -26,7 +26,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from evonav.report.claims import RATES, CLASSICAL  # noqa: E402
+from evonav.report.claims import episode_rows  # noqa: E402
 
 SEARCH = ("stage1", "stage2", "stage3", "eureka", "card")
 FINAL = ("final_evonav", "final_eureka", "final_card")
@@ -79,27 +79,13 @@ def _stage_times(run_root: Path) -> pd.DataFrame:
 
 
 def _episodes(run_root: Path, tidy: pd.DataFrame) -> pd.DataFrame:
-    """Per-episode outcome flags behind every tidy run, and the classical policies' episodes."""
-    frames = []
-    for folder, g in tidy.drop_duplicates("run_folder").groupby("run_folder", sort=True):
-        p = run_root / str(folder) / "eval" / "episodes.csv"
-        if not p.is_file():
-            p = run_root / str(folder) / "episodes.csv"
-        e = pd.read_csv(p)
-        first = g.iloc[0]
-        frames.append(pd.DataFrame({"label": first["label"], "setting": first["setting"],
-                                    "H": e["H"].astype(int), "train_seed": int(first["train_seed"]),
-                                    "scenario": e["seed"].astype(int),
-                                    **{c: e[c].astype(int) for c, _ in RATES.values()}}))
+    """Per-episode outcome flags behind every tidy run (:func:`evonav.report.claims.episode_rows`),
+    and the classical policies' episodes of the snapshot's settings."""
     ce = run_root / "out" / "baselines_classical" / "episodes.csv"
-    if ce.is_file():
-        e = pd.read_csv(ce)
-        e = e[e["policy"].isin(list(CLASSICAL)) & e["setting"].isin(set(tidy["setting"]))]
-        frames.append(pd.DataFrame({"label": e["policy"].map(CLASSICAL), "setting": e["setting"],
-                                    "H": e["H"].astype(int), "train_seed": -1,
-                                    "scenario": e["seed"].astype(int),
-                                    **{c: e[c].astype(int) for c, _ in RATES.values()}}))
-    return pd.concat(frames, ignore_index=True)
+    rows = episode_rows(run_root, tidy, ce if ce.is_file() else None)
+    if rows is None:
+        raise FileNotFoundError(f"{run_root}: a run folder of the tidy rows has no episodes.csv")
+    return rows[(rows["train_seed"] != -1) | rows["setting"].isin(set(tidy["setting"]))]
 
 
 def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "table_main"

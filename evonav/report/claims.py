@@ -126,9 +126,12 @@ def _counts_from_classical(summary: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def _episodes(root: Path, tidy: pd.DataFrame, classical_episodes: Path | None
-              ) -> pd.DataFrame | None:
-    """Per-episode rows behind every tidy run (None when one is missing)."""
+def episode_rows(root: Path, tidy: pd.DataFrame, classical_episodes: Path | None
+                 ) -> pd.DataFrame | None:
+    """Per-episode rows behind every tidy run (None when one is missing): label, setting, H,
+    train_seed (-1 for SF / ORCA from ``classical_episodes``), scenario, success, collision,
+    timeout (0/1); what :class:`Outcomes` holds when paired, and what a snapshot's
+    :data:`SNAPSHOT_EPISODES` stores."""
     frames = []
     for folder, g in tidy.drop_duplicates("run_folder").groupby("run_folder", sort=True):
         p = root / str(folder) / "episodes.csv"  # as the protocol publishes a run (flat)
@@ -162,7 +165,7 @@ def load(tidy_files: Sequence[Path], classical_summary: Path | None = None, *,
         else pd.DataFrame(columns=["label", "setting", "H", "train_seed", "run_folder"])
     tidy = tidy.drop_duplicates(["label", "setting", "H", "train_seed"])
     sources = [str(p) for p in tidy_files]
-    eps = _episodes(root, tidy, classical_episodes) if "run_folder" in tidy and len(tidy) else None
+    eps = episode_rows(root, tidy, classical_episodes) if "run_folder" in tidy and len(tidy) else None
     if eps is not None:
         if classical_episodes is not None:
             sources.append(str(classical_episodes))

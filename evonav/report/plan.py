@@ -27,7 +27,7 @@ from evonav.report.plan_model import (COUNTS, HOURS, Acc, Machine, Recipe, Stage
                                       baseline_recipe, final_recipe, llm_kind, refine_recipe,
                                       resolve_device)
 from evonav.report.plan_rates import Rates
-from evonav.search.budget import SearchBudget, schedules
+from evonav.search.budget import METHOD_STAGES, SearchBudget, schedules
 
 #: Every stage of dvc.yaml, in the order ``dvc repro`` may run them (tests check the set).
 STAGES = ("system", "baselines_classical", "collect", "stage1", "stage2", "stage3", "eureka", "card",
@@ -39,8 +39,6 @@ PER_SETTING = ("collect", "stage1", "stage2", "stage3", "eureka", "card", "card_
                "final_evonav", "final_eureka", "final_card", "ablation", "proxy_consistency")
 #: Stages that run once per replicated method (DVC ``foreach: ${replication.methods}``).
 PER_METHOD = ("replication",)
-#: The search stages of each replicated method (as :data:`evonav.stages.replication.METHOD_STAGES`).
-REPLICATED = {"evonav": ("stage1", "stage2", "stage3"), "eureka": ("eureka",), "card": ("card",)}
 
 # ----------------------------------------------------------------------------- stages
 
@@ -213,20 +211,26 @@ def _replication(a: Acc, params: Mapping[str, Any]) -> int:
     training seed, in one setting; the methods' entries one after another. Returns the number of
     entries."""
     g = dict(params.get("replication") or {})
-    methods = list(g.get("methods") or REPLICATED)
+    methods = list(g.get("methods") or METHOD_STAGES)
     n = len(g.get("search_seeds") or ())
     cfg, fm = final_recipe(params, a.machine)
     dev = resolve_device(cfg.device, a.machine)
     for m in methods:
         for _ in range(n):
-            for st in REPLICATED[m]:
-                {"stage1": _stage1, "eureka": _eureka, "card": _card}.get(
-                    st, lambda acc, p, st=st: refine(acc, p, st))(a, params)
-        a.p.notes.clear()
+            for st in METHOD_STAGES[m]:
+                if st == "stage1":
+                    _stage1(a, params)
+                elif st == "eureka":
+                    _eureka(a, params)
+                elif st == "card":
+                    _card(a, params)
+                else:
+                    refine(a, params, st)
         meth = fm[m]
         a.train(n, cfg.steps_for(meth), Recipe(cfg.algo, meth.policy, int(cfg.train_human_num), dev,
                                                candidate=True), cfg.workers)
         a.evaluate(n * cfg.episodes * len(cfg.human_nums), meth.policy)
+    a.p.notes.clear()  # the searches' own notes, once per seed: replaced by one line
     a.p.notes.append(f"{', '.join(methods)}: {n} search seed(s) each (the main search's counts "
                      "per seed), each winner trained once by the final protocol")
     return len(methods)
@@ -299,4 +303,4 @@ def total(plans: Sequence[StagePlan]) -> StagePlan:
     return t
 
 
-__all__ = ["STAGES", "PER_SETTING", "PER_METHOD", "REPLICATED", "Machine", "StagePlan", "build_plan", "total", "refine"]
+__all__ = ["STAGES", "PER_SETTING", "PER_METHOD", "Machine", "StagePlan", "build_plan", "total", "refine"]

@@ -19,7 +19,8 @@ from typing import Any, Mapping, Sequence
 
 import pandas as pd
 
-from evonav.report.plan import PER_METHOD, PER_SETTING, REPLICATED, STAGES, StagePlan
+from evonav.report.plan import PER_METHOD, PER_SETTING, STAGES, StagePlan
+from evonav.search.budget import METHOD_STAGES
 
 #: Search stages with a ``costs.csv`` (one row per training) and a ledger.
 SEARCH = ("stage2", "stage3", "eureka", "card", "card_trainall", "proxy_consistency")
@@ -83,19 +84,23 @@ def _folders(root: Path, stage: str, settings: Sequence[str],
     return [base / s for s in settings] if stage in PER_SETTING else [base]
 
 
+def _search_stage(d: Path, acc: dict[str, Any]) -> None:
+    """One search stage run inside another stage's folder (the LLM comparison's, a replicated
+    search's): its trainings (``costs.csv``; Stage I has none) and proposer calls."""
+    if not (d / "run.json").is_file():
+        return
+    c = _costs(d)
+    if c:
+        _add(acc, "trainings", c[0])
+        _add(acc, "env_steps", c[1])
+    _add(acc, "llm_calls", _ledger_calls(d))
+
+
 def _replicated(f: Path, acc: dict[str, Any], seen: set[str]) -> None:
     """A replication entry: every search seed's stage folders, then its final runs."""
     for run in sorted((f / "runs").glob("seed*")):
-        for st in sorted({s for stages in REPLICATED.values() for s in stages}):
-            d = run / st
-            if not (d / "run.json").is_file():
-                continue
-            if st != "stage1":
-                c = _costs(d)
-                if c:
-                    _add(acc, "trainings", c[0])
-                    _add(acc, "env_steps", c[1])
-            _add(acc, "llm_calls", _ledger_calls(d))
+        for st in sorted({s for stages in METHOD_STAGES.values() for s in stages}):
+            _search_stage(run / st, acc)
     _tidy(f / "final", seen, acc)
 
 
@@ -126,13 +131,7 @@ def recorded(root: str | Path, params: Mapping[str, Any]) -> dict[str, dict[str,
             if stage == "llm_comparison":
                 for run in sorted((f / "runs").glob("*")):
                     for k in (1, 2, 3):
-                        st = run / f"stage{k}"
-                        if (st / "run.json").is_file():
-                            c = _costs(st)
-                            if c:
-                                _add(acc, "trainings", c[0])
-                                _add(acc, "env_steps", c[1])
-                            _add(acc, "llm_calls", _ledger_calls(st))
+                        _search_stage(run / f"stage{k}", acc)
                     _tidy(run / "final", seen, acc)
             if stage in PER_METHOD:
                 _replicated(f, acc, seen)

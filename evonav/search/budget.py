@@ -48,6 +48,11 @@ KEYS = ("budget", "budget_env_steps")
 #: The methods a budget is derived for, by the params group that holds each one's loop.
 METHODS = {"evonav": "EvoNav", "eureka": "Eureka", "card": "CARD"}
 
+#: The search stages (DVC stage names) that make up each reward-design method's search, in
+#: order; the last one writes the winner ``best/reward.py`` (stage ``replication``, the plan).
+METHOD_STAGES: dict[str, tuple[str, ...]] = {
+    "evonav": ("stage1", "stage2", "stage3"), "eureka": ("eureka",), "card": ("card",)}
+
 
 @dataclass(frozen=True)
 class SearchBudget:
@@ -255,5 +260,5 @@ def schedules(params: Mapping[str, Any], mode: str | None = None) -> dict[str, S
             "CARD": card_schedule(params)}
 
 
-__all__ = ["MODES", "SearchBudget", "Schedule", "search_budget", "env_steps_per_training", "evonav_schedule",
+__all__ = ["MODES", "METHOD_STAGES", "SearchBudget", "Schedule", "search_budget", "env_steps_per_training", "evonav_schedule",
            "check_evonav", "eureka_schedule", "card_schedule", "schedules"]

@@ -49,13 +49,11 @@ import pandas as pd
 from evonav.rl.protocol import Method, methods_from_params, run_protocol, search_seeds
 from evonav.rl.protocol import config_from_params as protocol_config
 from evonav.runrecord import start_run, write_json
+from evonav.search.budget import METHOD_STAGES  # the methods replicated, their search stages
 from evonav.stages._common import with_setting
 from evonav.stages._errors import NoValidRewardError
 from evonav.stages.stage1 import Stage1HandoffError
 
-#: The reward-design methods this stage replicates, with the stage folders of their search.
-METHOD_STAGES: dict[str, tuple[str, ...]] = {
-    "evonav": ("stage1", "stage2", "stage3"), "eureka": ("eureka",), "card": ("card",)}
 
 #: Status of a seed whose search found no valid reward.
 NO_VALID = "no valid reward"

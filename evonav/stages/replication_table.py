@@ -6,7 +6,6 @@ main table's spread over training seeds (params ``replication``, ``final_eval``,
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,6 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
                    for k in ("search_mean", "search_std", "train_mean", "train_std")}
         metrics.update({"setting": setting, "H": h})
         write_json(files["metrics"], metrics)
-        r.extra["metrics"] = json.loads(json.dumps(metrics))
+        r.extra["metrics"] = metrics
     return {"files": {k: str(v) for k, v in files.items()}, "metrics": metrics,
             "table": table}
