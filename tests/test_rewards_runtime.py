@@ -152,6 +152,67 @@ def test_training_states_are_private_copies():
     assert ct.base is None and not np.shares_memory(ct, robot)
 
 
+def test_simulator_hands_the_guard_owned_copies_with_the_same_rewards():
+    """In an env, a GuardedReward is called through ``call_owned`` with ``world.inst(b,
+    copy=True)``: what the candidate sees shares no memory with the world's buffers and is
+    read-only, and the rewards equal those of the copy-inside-the-guard path, step for step."""
+    from evonav.sim.config import SimConfig
+    from evonav.sim.env import CrowdNavVecEnv
+
+    seen = []
+    guard = GuardedReward(SEED_REWARD_SOURCE)
+    inner = guard.fn  # the seed reward, behind a probe that records what it is given
+
+    def probe(inst, traj):
+        seen.append((inst, traj))
+        return inner(inst, traj)
+
+    guard.fn = probe
+    rows = {}
+    for name, reward in (("owned", guard), ("copied", lambda i, t: guard(i, t))):
+        env = CrowdNavVecEnv(4, SimConfig(human_num=5), reward=reward, seed=3)
+        env.reset()
+        acts = np.random.default_rng(0).uniform(-1, 1, size=(12, 4, 2)).astype(np.float32)
+        out = []
+        for a in acts:
+            env.step_async(a)
+            out.append(env.step_wait()[1])
+            if name == "owned":
+                w = env.world
+                buffers = [w.hist_human_pos, w.hist_human_radius, w.hist_robot_pos, w.robot_vel,
+                           w.human_vel, w.visible, w.pred, w.robot_start, w.robot_goal]
+                for inst, traj in seen:
+                    arrays = [v for v in inst.values() if isinstance(v, np.ndarray)] + [traj]
+                    for v in arrays:
+                        assert not v.flags.writeable
+                        assert not any(np.shares_memory(v, buf) for buf in buffers)
+                seen.clear()
+        rows[name] = np.concatenate(out)
+    np.testing.assert_array_equal(rows["owned"], rows["copied"])
+
+
+def test_world_inst_copy_equals_the_views():
+    from evonav.sim.config import SimConfig
+    from evonav.sim.env import CrowdNavVecEnv
+
+    env = CrowdNavVecEnv(2, SimConfig(human_num=4), reward="crowdnav", seed=1)
+    env.reset()
+    for _ in range(5):
+        env.step_async(np.full((2, 2), 0.5, np.float32))
+        env.step_wait()
+    w = env.world
+    view, own = w.inst(1), w.inst(1, copy=True)
+    assert list(view) == list(own)
+    for k, v in view.items():
+        if isinstance(v, np.ndarray):
+            assert own[k].dtype == v.dtype and not own[k].flags.writeable, k
+            np.testing.assert_array_equal(own[k], v)
+        else:
+            assert own[k] == v, k
+    np.testing.assert_array_equal(w.traj(1, copy=True), w.traj(1))
+    assert w.traj(1, copy=True).base is None
+
+
 def test_exception_whose_str_raises_or_is_huge_is_typed_exception():
     from evonav.rewards.runtime import check_output, error_from_exception
 

@@ -100,6 +100,28 @@ def test_curated_numpy_is_not_the_module():
     assert mods["math"].hypot is math.hypot
 
 
+def test_curated_module_members_are_fixed_per_instance():
+    """Each curated module's exposed names are class attributes of its own class (fast reads);
+    neither the instance nor that class can be changed, private names cannot be exposed, and
+    two builds do not share a class."""
+    from evonav.rewards.namespace import CuratedModule
+
+    a, b = build_modules(), build_modules()
+    np_a = a["numpy"]
+    assert type(np_a) is not type(b["numpy"]) and isinstance(np_a, CuratedModule)
+    assert np_a.linalg is a["numpy.linalg"] and np_a.pi == np.pi
+    assert np_a.linalg.norm([3.0, 4.0]) == 5.0  # a function is returned unbound
+    for act in (lambda: setattr(type(np_a), "sqrt", abs), lambda: delattr(type(np_a), "sqrt"),
+                lambda: delattr(np_a, "sqrt"), lambda: setattr(np_a, "new_name", 1)):
+        with pytest.raises(AttributeError):
+            act()
+    assert np_a.sqrt is np.sqrt and "sqrt" in dir(np_a) and "fromfile" not in dir(np_a)
+    with pytest.raises(ValueError, match="private"):
+        CuratedModule("m", {"_secret": 1})
+    with pytest.raises(AttributeError, match="in the reward sandbox"):
+        np_a.fromfile  # noqa: B018
+
+
 def test_restricted_builtins():
     b = build_builtins(build_modules())
     for name in ("open", "exec", "eval", "compile", "getattr", "type", "object", "globals",

@@ -66,12 +66,24 @@ class GuardedReward:
         self.calls = 0
 
     def __call__(self, inst: Mapping[str, Any], traj: np.ndarray) -> float:
-        """The reward for one state (see :mod:`evonav.rewards.interface`)."""
+        """The reward for one state (see :mod:`evonav.rewards.interface`); the candidate gets
+        private copies of ``inst`` and ``traj``, never the caller's arrays."""
+        return self._run(inst, traj, True)
+
+    def call_owned(self, inst: Mapping[str, Any], traj: np.ndarray) -> float:
+        """:meth:`__call__` for a state the caller has already copied for this call: every array
+        of ``inst`` and ``traj`` must be read-only and share no memory with anything the caller
+        keeps (what the simulator's ``world.inst(b, copy=True)`` / ``world.traj(b, copy=True)``
+        give; the simulator's Python-reward adapter uses this). Saves the second copy."""
+        return self._run(inst, traj, False)
+
+    def _run(self, inst: Mapping[str, Any], traj: np.ndarray, copy: bool) -> float:
         t = self._timer
         try:
             if t is not None:
                 t.arm()
-            inst, traj = private_copy(inst, traj)  # never the simulator's own arrays
+            if copy:
+                inst, traj = private_copy(inst, traj)  # never the simulator's own arrays
             if self._hard_s:
                 signal.setitimer(signal.ITIMER_VIRTUAL, self._hard_s)
             try:

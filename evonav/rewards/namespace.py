@@ -71,18 +71,44 @@ CATCHABLE_NAMES: frozenset[str] = frozenset(
 )
 
 
-class CuratedModule:
+class _ReadOnlyClass(type):
+    """Metaclass of the curated modules' classes: their attributes cannot be set or deleted."""
+
+    def __setattr__(cls, key: str, value: Any) -> None:
+        raise AttributeError("the reward sandbox's modules are read-only")
+
+    def __delattr__(cls, key: str) -> None:
+        raise AttributeError("the reward sandbox's modules are read-only")
+
+
+class CuratedModule(metaclass=_ReadOnlyClass):
     """A read-only stand-in for a module: exposes exactly the given attributes.
 
     Attribute assignment and deletion raise ``AttributeError``; the object has no ``__dict__``
     (``__slots__`` holds one private mapping, and the validator forbids ``_``-prefixed attributes).
+    Each instance belongs to its own subclass, made at construction, whose class attributes are
+    the exposed ones (as ``staticmethod`` wrappers, so a function is never bound), so reading
+    ``np.hypot`` is an ordinary C-level attribute lookup rather than a Python ``__getattr__``
+    call (about 0.05 us instead of 0.9 us; a candidate reads a dozen per call). A name that is
+    not exposed still reaches :meth:`__getattr__` and its error message.
     """
 
     __slots__ = ("_cm_name", "_cm_attrs")
 
+    def __new__(cls, name: str, attrs: Mapping[str, Any]) -> "CuratedModule":
+        attrs = dict(attrs)
+        hidden = sorted(k for k in attrs if not isinstance(k, str) or k.startswith("_"))
+        if hidden:
+            raise ValueError(f"a curated module cannot expose private names: {hidden}")
+        members = {k: staticmethod(v) for k, v in attrs.items()}
+        sub = _ReadOnlyClass(f"CuratedModule[{name}]", (cls,), {"__slots__": (), **members})
+        obj = object.__new__(sub)
+        object.__setattr__(obj, "_cm_name", name)
+        object.__setattr__(obj, "_cm_attrs", MappingProxyType(attrs))
+        return obj
+
     def __init__(self, name: str, attrs: Mapping[str, Any]) -> None:
-        object.__setattr__(self, "_cm_name", name)
-        object.__setattr__(self, "_cm_attrs", MappingProxyType(dict(attrs)))
+        pass  # built in __new__
 
     def __getattr__(self, item: str) -> Any:
         attrs = object.__getattribute__(self, "_cm_attrs")

@@ -165,6 +165,11 @@ class PythonReward:
     that is not a finite real number raises ``ValueError`` naming the env, step and value (wrap
     ``fn`` yourself to substitute a value instead).
 
+    A ``fn`` with a callable attribute ``call_owned`` (the reward runtime's guard, which must
+    never hand a candidate the world's own arrays) is instead called as
+    ``fn.call_owned(world.inst(i, copy=True), world.traj(i, copy=True))``: the state is copied
+    once here rather than viewed here and copied again inside ``fn``.
+
     Args:
         fn: the reward function.
         name: label for error messages.
@@ -175,6 +180,8 @@ class PythonReward:
             raise TypeError(f"fn must be callable, got {type(fn).__name__}")
         self.fn = fn
         self.name = name or getattr(fn, "__name__", "reward")
+        owned = getattr(fn, "call_owned", None)
+        self._owned = owned if callable(owned) else None
 
     def reset(self, world: World, env_ids: np.ndarray) -> None:
         return None
@@ -182,8 +189,12 @@ class PythonReward:
     def __call__(self, world: World, env_ids: np.ndarray) -> np.ndarray:
         ids = np.asarray(env_ids, dtype=np.int64)
         out = np.empty(ids.size)
+        owned = self._owned
         for n, b in enumerate(ids.tolist()):
-            v = self.fn(world.inst(b), world.traj(b))
+            if owned is not None:
+                v = owned(world.inst(b, copy=True), world.traj(b, copy=True))
+            else:
+                v = self.fn(world.inst(b), world.traj(b))
             try:
                 fv = float(v)
             except (TypeError, ValueError):

@@ -73,11 +73,19 @@ TRAJ_DOC = (
 FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in INST_FIELDS)
 
 
-def _ro(a: Any, dtype: Any = np.float64) -> np.ndarray:
+def _ro_view(a: Any, dtype: Any = np.float64) -> np.ndarray:
+    """A read-only view of ``a`` (``a`` itself when it already is read-only)."""
     arr = np.asarray(a, dtype=dtype)
     if arr.flags.writeable:
         arr = arr.view()
         arr.flags.writeable = False
+    return arr
+
+
+def _own(a: Any, dtype: Any = np.float64) -> np.ndarray:
+    """A read-only copy of ``a`` that owns its memory (``base`` is None)."""
+    arr = np.array(a, dtype=dtype, copy=True)
+    arr.flags.writeable = False
     return arr
 
 
@@ -98,13 +106,17 @@ def make_inst(
     human_radii_history: np.ndarray,
     human_visible: np.ndarray,
     human_predictions: np.ndarray,
+    copy: bool = False,
 ) -> Mapping[str, Any]:
     """Build the read-only ``inst`` mapping for step ``step``.
 
     ``human_trajectories`` must be the history up to and including now, shape (step+1, H, 2);
-    ``human_radii_history`` shape (step+1, H). Views are taken, nothing is copied, and every array
-    is marked read-only, so callers may pass slices of their own (writeable) buffers.
+    ``human_radii_history`` shape (step+1, H). By default views are taken, nothing is copied, and
+    every array is marked read-only, so callers may pass slices of their own (writeable) buffers.
+    With ``copy=True`` every array is a read-only copy instead (``human_positions`` /
+    ``human_radii`` are rows of the copied histories): no array shares memory with the caller's.
     """
+    _ro = _own if copy else _ro_view
     ht = _ro(human_trajectories)
     rh = _ro(human_radii_history)
     d = {
@@ -130,6 +142,7 @@ def make_inst(
     return MappingProxyType(d)
 
 
-def make_traj(robot_positions: np.ndarray) -> np.ndarray:
-    """Read-only view of the robot positions up to now, shape (t+1, 2)."""
-    return _ro(robot_positions)
+def make_traj(robot_positions: np.ndarray, copy: bool = False) -> np.ndarray:
+    """Read-only view (``copy=True``: read-only copy) of the robot positions up to now, shape
+    (t+1, 2)."""
+    return _own(robot_positions) if copy else _ro_view(robot_positions)

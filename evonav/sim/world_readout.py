@@ -52,9 +52,10 @@ class WorldReadout:
                    out["spatial_edges"], out["visible_masks"], out["detected_human_num"])
         return dict(out)
 
-    def inst(self, env_id: int) -> Mapping[str, Any]:
-        """The reward interface's ``inst`` for env ``env_id`` now (read-only views, valid until
-        the next step). See :mod:`evonav.rewards.interface`."""
+    def inst(self, env_id: int, copy: bool = False) -> Mapping[str, Any]:
+        """The reward interface's ``inst`` for env ``env_id`` now: read-only views, valid until
+        the next step, or with ``copy=True`` read-only copies that share no memory with the
+        world. See :mod:`evonav.rewards.interface`."""
         b = int(env_id)
         cfg = self.config
         t = int(self.t[b])
@@ -66,12 +67,13 @@ class WorldReadout:
             human_trajectories=self.hist_human_pos[b, : t + 1],
             human_velocities=self.human_vel[b],
             human_radii_history=self.hist_human_radius[b, : t + 1],
-            human_visible=self.visible[b], human_predictions=self.pred[b])
+            human_visible=self.visible[b], human_predictions=self.pred[b], copy=copy)
 
-    def traj(self, env_id: int) -> np.ndarray:
-        """Robot positions from reset to now, (t+1, 2), read-only view."""
+    def traj(self, env_id: int, copy: bool = False) -> np.ndarray:
+        """Robot positions from reset to now, (t+1, 2): a read-only view (``copy=True``: a
+        read-only copy)."""
         b = int(env_id)
-        return make_traj(self.hist_robot_pos[b, : int(self.t[b]) + 1])
+        return make_traj(self.hist_robot_pos[b, : int(self.t[b]) + 1], copy=copy)
 
     def set_rewards(self, rewards: np.ndarray) -> None:
         """Store the rewards of the step just taken (row t) for recorded envs."""
