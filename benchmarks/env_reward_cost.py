@@ -15,8 +15,19 @@ slows every row alike):
   plain fn      the candidate's function with no guard, on views (what the code itself costs)
 
 ``extra`` is a row minus ``builtin``: the per-env-step cost of a candidate reward. The candidate
-rewards come from ``benchmarks/reward_set.py`` (their own numpy code differs in cost). One torch
-thread is irrelevant here: no network runs. Nothing is asserted.
+rewards come from ``benchmarks/reward_set.py`` (their own numpy code differs in cost). Nothing is
+asserted.
+
+``--train REWARD --train-steps N`` instead trains one policy with the laptop Stage III recipe
+(``ppo_crowd_e1`` / ``crowdnav_laptop_w64``, curriculum 5 -> 10 -> 20, one torch thread, seed 0)
+for N env-steps on that reward (a name of the set, ``crowdnav`` for the built-in one, or
+``file:PATH``) and prints its CPU seconds: what a whole training pays. To compare two versions of
+the code, run it once per checkout at the same time, one per core, with ``PYTHONPATH`` set to the
+checkout (``--label`` names the row)::
+
+    PYTHONPATH=/path/to/old .venv/bin/python benchmarks/env_reward_cost.py --train seed \
+        --train-steps 1000000 --label old &
+    .venv/bin/python benchmarks/env_reward_cost.py --train seed --train-steps 1000000 --label new
 """
 
 from __future__ import annotations
@@ -54,6 +65,43 @@ def rollout(reward, steps: int, envs: int, humans: int) -> tuple[float, np.ndarr
     return (time.process_time() - t0) / (steps * envs) * 1e6, np.concatenate(out)
 
 
+def train_once(reward: str, steps: int, label: str, out: str) -> int:
+    """One laptop-recipe training on ``reward`` (see the module docstring); appends a row to ``out``."""
+    import tempfile
+
+    import evonav
+    import torch
+
+    from evonav.rl.train import train_candidate
+
+    torch.set_num_threads(1)
+    lib = extended_set()
+    if reward in lib and reward != "crowdnav":
+        tmpfile = tempfile.NamedTemporaryFile("w", suffix=".py", delete=False)
+        tmpfile.write(lib[reward])
+        tmpfile.close()
+        spec = f"file:{tmpfile.name}"
+    else:
+        spec = reward
+    with tempfile.TemporaryDirectory(dir=os.environ.get("TMPDIR")) as d:
+        t0 = time.process_time()
+        r = train_candidate(spec, "ppo_crowd_e1", "crowdnav_laptop_w64", SimConfig(human_num=20),
+                            steps, 0, Path(d) / "run", log_formats=(), save_model=False,
+                            crowd="0:5;20%:10;40%:20")
+        cpu = time.process_time() - t0
+    if r.failure:
+        raise SystemExit(f"training failed: {r.failure}")
+    line = (f"{time.strftime('%Y-%m-%d %H:%M')} train {reward} [{label or 'this checkout'}: "
+            f"{Path(evonav.__file__).resolve().parent.parent}] {r.env_steps:,} env-steps in "
+            f"{cpu:.1f} CPU-s = {r.env_steps / cpu:,.0f} env-steps per CPU-s, load "
+            f"{os.getloadavg()[0]:.1f}")
+    print(line)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "a") as f:
+        f.write(line + "\n")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -64,7 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rewards", nargs="+", default=["seed", "seed+safety_exp", "expert_v4",
                                                      "random_neutral_1"])
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--train", default=None, help="train one policy on this reward instead")
+    ap.add_argument("--train-steps", type=int, default=1_000_000)
+    ap.add_argument("--label", default="")
     args = ap.parse_args(argv)
+    if args.train:
+        return train_once(args.train, args.train_steps, args.label, args.out)
     lib = extended_set()
     unknown = [n for n in args.rewards if n not in lib]
     if unknown:
