@@ -91,7 +91,15 @@ FIDELITIES: dict[str, dict[str, Any]] = {
 
 #: Rough training speeds for ``list`` (CPU-s on the 2-core machine): the A2C proxy ~2,177
 #: env-steps per CPU-s at H 5; the Stage III recipe 337 CPU-s per 2M env-steps.
-RATE = {"stage2": 1 / 2177, "stage3": 337 / 2_000_000}
+def train_cpu_s(cfg) -> float:
+    """Estimated CPU seconds of one training of ``cfg`` on a candidate reward, from the plan's
+    rates (``train_cpu_candidate`` where measured, else ``train_cpu``; evonav/report/plan_rates.csv)."""
+    from evonav.report.plan_rates import Rates
+
+    algo = cfg.algo if isinstance(cfg.algo, str) else "custom"
+    pol = cfg.policy if isinstance(cfg.policy, str) else "custom"
+    rate = Rates.load().train_cpu(algo, pol, int(cfg.human_nums[-1]), candidate=True)
+    return cfg.train_steps / rate
 
 
 def load_params(args: argparse.Namespace) -> dict[str, Any]:
@@ -191,14 +199,15 @@ def cmd_list(args: argparse.Namespace) -> None:
         sc = dict(scale=args.scale, episode_scale=args.episode_scale)
         cfg = truth_cfg(params, **sc) if spec is None else fidelity_cfg(params, spec, **sc)
         k = len(cfg.train_seeds)
-        per = k * cfg.train_steps * RATE[cfg.stage]
+        per = k * train_cpu_s(cfg)
         rows.append({"fidelity": name, "recipe": recipe_key(cfg), "seeds": k,
                      "describe": describe_recipe(cfg),
                      "train CPU-s per reward (est.)": round(per),
                      f"x {n} rewards (CPU-h, est.)": round(per * n / 3600, 2)})
     print(pd.DataFrame(rows).to_markdown(index=False))
-    print("\nEstimates count training only (evaluation comes on top) and ignore shared trainings "
-          "(seeds / evaluation variants of one training are trained once).")
+    print("\nEstimates count training only (evaluation comes on top), at the plan's candidate-reward "
+          "rates (evonav/report/plan_rates.csv), and ignore shared trainings (seeds / evaluation "
+          "variants of one training are trained once).")
 
 
 def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataFrame:
