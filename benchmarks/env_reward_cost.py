@@ -76,14 +76,12 @@ def train_once(reward: str, steps: int, label: str, out: str) -> int:
 
     torch.set_num_threads(1)
     lib = extended_set()
-    if reward in lib and reward != "crowdnav":
-        tmpfile = tempfile.NamedTemporaryFile("w", suffix=".py", delete=False)
-        tmpfile.write(lib[reward])
-        tmpfile.close()
-        spec = f"file:{tmpfile.name}"
-    else:
-        spec = reward
     with tempfile.TemporaryDirectory(dir=os.environ.get("TMPDIR")) as d:
+        spec = reward
+        if reward in lib and reward != "crowdnav":
+            src = Path(d) / f"{reward.replace('+', '_')}.py"
+            src.write_text(lib[reward])
+            spec = f"file:{src}"
         t0 = time.process_time()
         r = train_candidate(spec, "ppo_crowd_e1", "crowdnav_laptop_w64", SimConfig(human_num=20),
                             steps, 0, Path(d) / "run", log_formats=(), save_model=False,

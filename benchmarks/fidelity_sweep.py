@@ -89,17 +89,13 @@ FIDELITIES: dict[str, dict[str, Any]] = {
                         what="K 250k, trained and evaluated at 5 humans, no curriculum"),
 }
 
-#: Rough training speeds for ``list`` (CPU-s on the 2-core machine): the A2C proxy ~2,177
-#: env-steps per CPU-s at H 5; the Stage III recipe 337 CPU-s per 2M env-steps.
-def train_cpu_s(cfg) -> float:
+def train_cpu_s(cfg, rates) -> float:
     """Estimated CPU seconds of one training of ``cfg`` on a candidate reward, from the plan's
-    rates (``train_cpu_candidate`` where measured, else ``train_cpu``; evonav/report/plan_rates.csv)."""
-    from evonav.report.plan_rates import Rates
-
+    ``rates`` (:class:`evonav.report.plan_rates.Rates`: ``train_cpu_candidate`` where measured,
+    else ``train_cpu``)."""
     algo = cfg.algo if isinstance(cfg.algo, str) else "custom"
     pol = cfg.policy if isinstance(cfg.policy, str) else "custom"
-    rate = Rates.load().train_cpu(algo, pol, int(cfg.human_nums[-1]), candidate=True)
-    return cfg.train_steps / rate
+    return cfg.train_steps / rates.train_cpu(algo, pol, int(cfg.human_nums[-1]), candidate=True)
 
 
 def load_params(args: argparse.Namespace) -> dict[str, Any]:
@@ -192,14 +188,17 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 
 def cmd_list(args: argparse.Namespace) -> None:
+    from evonav.report.plan_rates import Rates
+
     params = load_params(args)
+    rates = Rates.load()
     n = len(FIDELITY_SET)
     rows = []
     for name, spec in {**FIDELITIES, "truth": None}.items():
         sc = dict(scale=args.scale, episode_scale=args.episode_scale)
         cfg = truth_cfg(params, **sc) if spec is None else fidelity_cfg(params, spec, **sc)
         k = len(cfg.train_seeds)
-        per = k * train_cpu_s(cfg)
+        per = k * train_cpu_s(cfg, rates)
         rows.append({"fidelity": name, "recipe": recipe_key(cfg), "seeds": k,
                      "describe": describe_recipe(cfg),
                      "train CPU-s per reward (est.)": round(per),

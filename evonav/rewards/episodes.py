@@ -191,21 +191,11 @@ def _frozen_copy(a: np.ndarray) -> np.ndarray:
 def private_copy(inst: Mapping[str, Any], traj: np.ndarray) -> tuple[Mapping[str, Any], np.ndarray]:
     """``(inst, traj)`` rebuilt from copies: what a candidate gets inside RL training, so that
     no array it sees shares memory with the simulator's (writeable) state."""
-    c = _frozen_copy
-    return (
-        make_inst(
-            robot_start=c(inst["robot_start"]), robot_goal=c(inst["robot_goal"]),
-            robot_radius=inst["robot_radius"], v_max=inst["v_max"],
-            goal_threshold=inst["goal_threshold"], dt=inst["dt"], step=inst["step"],
-            time_limit=inst["time_limit"], sensing_range=inst["sensing_range"],
-            robot_velocity=c(inst["robot_velocity"]),
-            human_trajectories=c(inst["human_trajectories"]),
-            human_velocities=c(inst["human_velocities"]),
-            human_radii_history=c(inst["human_radii_history"]),
-            human_visible=c(inst["human_visible"]), human_predictions=c(inst["human_predictions"]),
-        ),
-        make_traj(c(traj)),
-    )
+    fields = {k: inst[k] for k in ("robot_start", "robot_goal", "robot_radius", "v_max",
+                                   "goal_threshold", "dt", "step", "time_limit", "sensing_range",
+                                   "robot_velocity", "human_trajectories", "human_velocities",
+                                   "human_visible", "human_radii_history", "human_predictions")}
+    return make_inst(**fields, copy=True), make_traj(traj, copy=True)
 
 
 @dataclass(frozen=True, eq=False)
