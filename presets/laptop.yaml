@@ -198,6 +198,7 @@ replication:              # search-level replication (stage replication, one DVC
   seed_stride: 100        # search seed s trains its search candidates with seeds t + seed_stride x s (t: stage2 / stage3 train_seeds)
   train_seed: null        # the one final training seed of every winner (null = the first of final_eval.train_seeds)
   human_num: null         # H of the replication table (null = table_main.human_num)
+  concurrent_searches: null  # searches run side by side, each with its share of the workers (null = auto: 2 for CARD, which trains one candidate at a time; 1 for EvoNav and Eureka)
 
 cost:                     # the paper's cost table (tab:cost_simple) from the recorded accounting of every stage (docs/fidelity.md "Cost")
   settings: null          # settings to tabulate (null = settings)

@@ -226,3 +226,20 @@ def test_readme_prints_the_current_plans(repo_root):
     text = (repo_root / "README.md").read_text()
     assert mod.updated(text) == text, "README.md plans are stale: run scripts/update_readme_plans.py"
     assert mod.plan_block("paper") in text and mod.plan_block("laptop") in text
+
+
+def test_replication_prices_concurrent_searches_as_waves():
+    """CARD's searches side by side (the default): the same counts and CPU, the wall of
+    ceil(n / 2) searches instead of n."""
+    p = load_preset("laptop")
+    p["replication"] = dict(p["replication"], methods=["card"])
+    side = _by(build_plan(p))["replication"]
+    p["replication"]["concurrent_searches"] = 1
+    serial = _by(build_plan(p))["replication"]
+    assert side.trainings == serial.trainings and side.env_steps == serial.env_steps
+    assert side.cpu_h == pytest.approx(serial.cpu_h)
+    n = len(p["replication"]["search_seeds"])
+    final = _by(build_plan(p))["final_card"].wall_h / 3  # about one winner's final training
+    search = (serial.wall_h - final) / n  # about one search
+    assert side.wall_h == pytest.approx(serial.wall_h - (n - math.ceil(n / 2)) * search, rel=0.15)
+    assert any("2 searches side by side" in x for x in side.notes)

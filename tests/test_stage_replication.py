@@ -4,6 +4,7 @@ what a search seed changes, refusals at the door, rows for failed searches, the 
 from __future__ import annotations
 
 import json
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,8 @@ def _install(monkeypatch, method: str, refuse=()):
     stages = {n: FakeStage(n, i == len(rep.METHOD_STAGES[method]) - 1, refuse)
               for i, n in enumerate(rep.METHOD_STAGES[method])}
     monkeypatch.setattr(rep, "_stage_module", lambda name: stages[name])
+    # concurrent searches (CARD's default) run in threads here, so the fake stages see them
+    monkeypatch.setattr(rep, "_executor", lambda n: ThreadPoolExecutor(max_workers=n))
     calls: list = []
     monkeypatch.setattr(rep, "_final_eval", fake_final_eval(calls))
     return stages, calls
@@ -127,9 +130,10 @@ def test_every_seed_searched_and_retrained_once(tmp_path, monkeypatch, method):
     stages, calls = _install(monkeypatch, method)
     out = rep.run(p, tmp_path / "out", method=method)
     for st in stages.values():  # each stage ran once per search seed, in the seed's own folder
-        assert [c[0] for c in st.calls] == [1, 2, 3]
-        assert [c[2] for c in st.calls] == [str(tmp_path / "out" / "runs" / f"seed{s}" / st.name)
-                                            for s in (1, 2, 3)]
+        done = sorted(st.calls, key=lambda c: c[0])  # CARD's searches run side by side
+        assert [c[0] for c in done] == [1, 2, 3]
+        assert [c[2] for c in done] == [str(tmp_path / "out" / "runs" / f"seed{s}" / st.name)
+                                        for s in (1, 2, 3)]
     assert calls == [((p["final_eval"]["train_seeds"][0],),
                       [rep.method_key(method, s) for s in (1, 2, 3)])]  # one protocol call
     t = pd.read_csv(out["table"])
@@ -169,6 +173,61 @@ def test_a_failed_search_is_a_row_and_the_stage_finishes(tmp_path, monkeypatch):
     assert list(t["status"]) == ["failed", "ok"]
     assert t.loc[0, "reason"] == "search failed: RuntimeError: worker died"
     assert out["metrics"]["ok"] == 1 and out["metrics"]["SR_std"] is None
+
+
+def test_card_searches_side_by_side_share_the_workers_and_match_serial(tmp_path, monkeypatch):
+    p = _params(tmp_path)
+    p["stage3"] = dict(p["stage3"], workers=2)
+    assert rep.config_from_params(p, "card").concurrent == 2  # the default for CARD
+    stages, calls = _install(monkeypatch, "card")
+    out = rep.run(p, tmp_path / "side", method="card")
+    assert {c[0] for c in stages["card"].calls} == {1, 2, 3}
+    side = pd.read_csv(out["table"])
+    stages, calls = _install(monkeypatch, "card")
+    p1 = dict(p, replication=dict(p["replication"], concurrent_searches=1))
+    serial = pd.read_csv(rep.run(p1, tmp_path / "serial", method="card")["table"])
+    paths = ["run_folder", "winner"]  # the two runs' own folders
+    pd.testing.assert_frame_equal(side.drop(columns=paths), serial.drop(columns=paths))
+    # each concurrent search ran with its share of the workers; serial with all of them
+    q = rep.search_params(p, rep.config_from_params(p, "card"), 1, tmp_path / "r")
+    assert q["card"]["workers"] == 1 and q["stage3"]["workers"] == 1
+    assert rep.search_params(p1, rep.config_from_params(p1, "card"), 1,
+                             tmp_path / "r")["stage3"]["workers"] == 2
+    assert json.loads((tmp_path / "side" / "run.json").read_text())["extra"][
+        "concurrent_searches"] == 2
+
+
+def test_a_dead_search_process_is_a_failed_row(tmp_path, monkeypatch):
+    p = _params(tmp_path, method_seeds=(1, 2))
+    stages, calls = _install(monkeypatch, "card")
+
+    class Dying(ThreadPoolExecutor):
+        def submit(self, fn, params, cfg, seed, rundir):
+            if seed == 2:
+                f: Future = Future()
+                f.set_exception(RuntimeError("A process in the process pool was terminated"))
+                return f
+            return super().submit(fn, params, cfg, seed, rundir)
+    monkeypatch.setattr(rep, "_executor", lambda n: Dying(max_workers=n))
+    t = pd.read_csv(rep.run(p, tmp_path / "out", method="card")["table"])
+    assert list(t["status"]) == ["ok", "failed"]
+    assert t.loc[1, "reason"].startswith("search process failed: RuntimeError: A process")
+    assert (tmp_path / "out" / "runs" / "seed1" / "search.log").is_file()
+
+
+def test_concurrent_searches_run_in_spawned_processes(tmp_path):
+    """The real pool: each search is a spawned process (its params and config pickle); the
+    stage's dataset is missing, so every search fails at once and is a row with the reason."""
+    p = _params(tmp_path, method_seeds=(1, 2))
+    p["stage1"] = dict(p["stage1"], dataset=str(tmp_path / "no_such_dataset"))
+    p["replication"] = dict(p["replication"], concurrent_searches=2)
+    cfg = rep.config_from_params(p, "evonav")
+    assert cfg.concurrent == 2
+    rows = rep._run_searches(p, cfg, tmp_path / "out", lambda m: None)
+    assert [r["search_seed"] for r in rows] == [1, 2]
+    assert all(r["status"] == "failed" and r["reason"].startswith("search failed:") for r in rows)
+    for s in (1, 2):
+        assert "stage1" in (tmp_path / "out" / "runs" / f"seed{s}" / "search.log").read_text()
 
 
 def _main_tidy(root: Path, method: str, values, setting="no_random", h=20):

@@ -21,6 +21,7 @@ start-up per stage run. The machine is the params group ``machine`` (``cores``, 
 
 from __future__ import annotations
 
+import math
 from typing import Any, Mapping, Sequence
 
 from evonav.report.plan_model import (COUNTS, HOURS, Acc, Machine, Recipe, StagePlan,
@@ -210,27 +211,44 @@ def _replication(a: Acc, params: Mapping[str, Any]) -> int:
     (a search seed changes no count), then every winner through the final protocol with one
     training seed, in one setting; the methods' entries one after another. Returns the number of
     entries."""
+    from evonav.search.concurrency import concurrency, split_workers
+
     g = dict(params.get("replication") or {})
     methods = list(g.get("methods") or METHOD_STAGES)
     n = len(g.get("search_seeds") or ())
     cfg, fm = final_recipe(params, a.machine)
     dev = resolve_device(cfg.device, a.machine)
     for m in methods:
-        for _ in range(n):
-            for st in METHOD_STAGES[m]:
-                if st == "stage1":
-                    _stage1(a, params)
-                elif st == "eureka":
-                    _eureka(a, params)
-                elif st == "card":
-                    _card(a, params)
-                else:
-                    refine(a, params, st)
+        # c searches side by side, each with its share of the workers and cores: one search's
+        # counts and CPU n times, its wall once per wave of c
+        c = concurrency(params, m, n)
+        sp = split_workers(params, c)
+        one = Acc(a.p.stage, a.rates, Machine(max(1, a.machine.cores // c), a.machine.gpus),
+                  a.proposer)
+        one.cpu_s = one.wall_s = 0.0
+        for st in METHOD_STAGES[m]:
+            if st == "stage1":
+                _stage1(one, sp)
+            elif st == "eureka":
+                _eureka(one, sp)
+            elif st == "card":
+                _card(one, sp)
+            else:
+                refine(one, sp, st)
+        for key in COUNTS:
+            setattr(a.p, key, getattr(a.p, key) + n * getattr(one.p, key))
+        a.cpu_s += n * one.cpu_s
+        a.gpu_s += n * one.gpu_s
+        a.wall_s += math.ceil(n / c) * one.wall_s if n else 0.0
+        if c > 1:
+            a.p.notes.append(f"{m}: {c} searches side by side")
         meth = fm[m]
         a.train(n, cfg.steps_for(meth), Recipe(cfg.algo, meth.policy, int(cfg.train_human_num), dev,
                                                candidate=True), cfg.workers)
         a.evaluate(n * cfg.episodes * len(cfg.human_nums), meth.policy)
+    side = [x for x in a.p.notes if "side by side" in x]
     a.p.notes.clear()  # the searches' own notes, once per seed: replaced by one line
+    a.p.notes.extend(side)
     a.p.notes.append(f"{', '.join(methods)}: {n} search seed(s) each (the main search's counts "
                      "per seed), each winner trained once by the final protocol")
     return len(methods)

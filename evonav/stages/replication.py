@@ -22,7 +22,12 @@ Per method:
   ``best/reward.py``.
 
 Every search folder is persistent (a killed run resumes from its finished work) and the final
-trainings sit in the shared run cache (``final_eval.cache_dir``). A search that finds no valid
+trainings sit in the shared run cache (``final_eval.cache_dir``). ``replication.concurrent_searches``
+runs that many searches side by side, each in a spawned process with its share of the search
+groups' ``workers`` (null = :func:`evonav.search.concurrency.auto_concurrency`: 2 for CARD on 2 workers, which trains one
+candidate at a time and would leave a core idle; 1 for EvoNav and Eureka, which fill their
+workers). A search's results do not depend on it; a search process that dies ends the pool, so
+the searches beside it become failed rows too, and a rerun resumes them. A search that finds no valid
 reward, or fails, is a row with its reason; the other seeds still run and the table is written;
 the stage then refuses (:class:`~evonav.stages._errors.NoValidRewardError`) when any seed found no
 valid reward.
@@ -50,6 +55,7 @@ from evonav.rl.protocol import Method, methods_from_params, run_protocol, search
 from evonav.rl.protocol import config_from_params as protocol_config
 from evonav.runrecord import start_run, write_json
 from evonav.search.budget import METHOD_STAGES  # the methods replicated, their search stages
+from evonav.search.concurrency import concurrency, split_workers
 from evonav.stages._common import with_setting
 from evonav.stages._errors import NoValidRewardError
 from evonav.stages.stage1 import Stage1HandoffError
@@ -69,7 +75,9 @@ class ReplicationConfig:
     method: one of :data:`METHOD_STAGES`; setting: simulator setting of every search; search_seeds:
     the top-level ``seed`` of each search; seed_stride: search seed s trains its search candidates
     with seeds ``t + seed_stride * s``; train_seed: the final training seed of every winner;
-    human_num: H of ``replication.csv`` (one of ``final_eval.human_nums``)."""
+    human_num: H of ``replication.csv`` (one of ``final_eval.human_nums``); concurrent: searches
+    run side by side (each in its own process, the machine's training workers split between them;
+    see :func:`evonav.search.concurrency.auto_concurrency`)."""
 
     method: str
     setting: str
@@ -77,6 +85,7 @@ class ReplicationConfig:
     seed_stride: int
     train_seed: int
     human_num: int
+    concurrent: int = 1
 
     def __post_init__(self) -> None:
         if self.method not in METHOD_STAGES:
@@ -87,6 +96,8 @@ class ReplicationConfig:
                              f"{list(self.search_seeds)}")
         if self.seed_stride < 0:
             raise ValueError(f"replication.seed_stride must be >= 0, got {self.seed_stride}")
+        if self.concurrent < 1:
+            raise ValueError(f"replication.concurrent_searches must be >= 1, got {self.concurrent}")
 
 
 def config_from_params(params: Mapping[str, Any], method: str) -> ReplicationConfig:
@@ -100,10 +111,10 @@ def config_from_params(params: Mapping[str, Any], method: str) -> ReplicationCon
     train_seed = g.get("train_seed")
     train_seed = int(fe["train_seeds"][0] if train_seed is None else train_seed)
     h = g.get("human_num") or (params.get("table_main") or {}).get("human_num", 20)
-    cfg = ReplicationConfig(method=method, setting=str(setting),
-                            search_seeds=tuple(int(s) for s in g.get("search_seeds") or ()),
+    seeds = tuple(int(s) for s in g.get("search_seeds") or ())
+    cfg = ReplicationConfig(method=method, setting=str(setting), search_seeds=seeds,
                             seed_stride=int(g.get("seed_stride", 100)), train_seed=train_seed,
-                            human_num=int(h))
+                            human_num=int(h), concurrent=concurrency(params, method, len(seeds)))
     hs = [int(x) for x in (fe.get("human_nums") or params["stage3"].get("human_nums") or [])]
     if hs and cfg.human_num not in hs:
         raise ValueError(f"replication.human_num {cfg.human_num} must be one of the evaluated H "
@@ -115,8 +126,9 @@ def search_params(params: Mapping[str, Any], cfg: ReplicationConfig, seed: int,
                   rundir: Path) -> dict[str, Any]:
     """``params`` of search seed ``seed``: the top-level ``seed``, shifted search training seeds,
     the stages' inputs in ``rundir`` (set for the setting by
-    :func:`evonav.stages._common.with_setting`)."""
-    p = copy.deepcopy(dict(params))
+    :func:`evonav.stages._common.with_setting`), and with ``cfg.concurrent`` > 1 each search
+    group's ``workers`` divided between the concurrent searches (at least 1)."""
+    p = split_workers(params, cfg.concurrent)
     p["seed"] = int(seed)
     for g in ("stage2", "stage3", "eureka", "card"):
         grp = p.get(g)
@@ -176,6 +188,62 @@ def _search(params: Mapping[str, Any], cfg: ReplicationConfig, seed: int, rundir
             "winner_digest": hashlib.sha256(w.read_bytes()).hexdigest()[:16]}
 
 
+def _search_job(params: Mapping[str, Any], cfg: ReplicationConfig, seed: int,
+                rundir: Path) -> dict[str, Any]:
+    """One search in a process of its own (``cfg.concurrent`` > 1): logs to
+    ``rundir/search.log`` and stderr; returns the row fields :func:`_search` returns."""
+    import sys
+
+    rundir.mkdir(parents=True, exist_ok=True)
+    with open(rundir / "search.log", "a") as f:
+        def log(msg: str) -> None:
+            line = f"[search seed {seed}] {msg}"
+            print(line, file=sys.stderr, flush=True)
+            f.write(line + "\n")
+            f.flush()
+
+        return _search(params, cfg, seed, rundir, log)
+
+
+def _executor(n: int) -> Any:
+    """The pool the concurrent searches run in (a seam for tests): ``n`` spawned processes, so
+    each search has its own interpreter, training-worker pool and progress line."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+
+
+def _run_searches(params: Mapping[str, Any], cfg: ReplicationConfig, outdir: Path,
+                  log: Callable[[str], None]) -> list[dict[str, Any]]:
+    """Every search seed's row, in seed order: one after another, or ``cfg.concurrent`` side by
+    side. A search process that dies is a failed row like a search that raises."""
+    def row(s: int, fields: Mapping[str, Any]) -> dict[str, Any]:
+        rundir = outdir / "runs" / f"seed{s}"
+        return {"method": cfg.method, "setting": cfg.setting, "search_seed": int(s), **fields,
+                **search_cost(rundir, cfg.method)}
+
+    if cfg.concurrent == 1:
+        return [row(s, _search(params, cfg, s, outdir / "runs" / f"seed{s}", log))
+                for s in cfg.search_seeds]
+    log(f"{cfg.method}: {len(cfg.search_seeds)} searches, {cfg.concurrent} side by side "
+        f"(logs in {outdir / 'runs'}/seed<s>/search.log)")
+    plain = copy.deepcopy(dict(params))
+    fields: dict[int, dict[str, Any]] = {}
+    with _executor(cfg.concurrent) as pool:
+        futs = {pool.submit(_search_job, plain, cfg, s, outdir / "runs" / f"seed{s}"): s
+                for s in cfg.search_seeds}
+        for fut, s in futs.items():
+            try:
+                fields[s] = fut.result()
+            except Exception as e:  # the search process died (killed, out of memory, ...)
+                first = str(e).splitlines()[0][:300] if str(e) else ""
+                fields[s] = {"status": "failed",
+                             "reason": f"search process failed: {type(e).__name__}: {first}"}
+            log(f"search seed {s}: {fields[s]['status']}")
+    return [row(s, fields[s]) for s in cfg.search_seeds]
+
+
 def _final_eval(pcfg: Any, methods: list[Method], setting: str, outdir: Path,
                 log: Callable[[str], None]) -> pd.DataFrame:
     """The protocol call (a seam for tests)."""
@@ -202,12 +270,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, method: str | None = 
     with start_run(outdir, stage="replication", params=params) as r:
         r.seeds.update({"search": list(cfg.search_seeds), "train": [cfg.train_seed],
                         "manifest": {"purpose": "test", "n": base.episodes}})
-        rows: list[dict[str, Any]] = []
-        for s in cfg.search_seeds:
-            rundir = outdir / "runs" / f"seed{s}"
-            row = {"method": method, "setting": cfg.setting, "search_seed": int(s),
-                   **_search(params, cfg, s, rundir, r.log), **search_cost(rundir, method)}
-            rows.append(row)
+        r.extra["concurrent_searches"] = cfg.concurrent
+        rows = _run_searches(params, cfg, outdir, r.log)
         ok = [row for row in rows if row["status"] == "ok"]
         if ok:
             ms = [Method(key=method_key(method, row["search_seed"]),
