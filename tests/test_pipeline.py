@@ -321,6 +321,11 @@ def test_replication_smoke_artifacts(smoke_repo):
             assert (repo / w).is_file() and (repo / folder / "episodes.csv").is_file()
         tidy = pd.read_csv(repo / f"out/replication/{m}/final/tidy.csv")
         assert (tidy["manifest"] == f"test[0:{fe['episodes']}]").all()
+        # CARD's searches ran side by side in spawned processes (each logs to its folder)
+        side = json.loads((repo / f"out/replication/{m}/run.json").read_text())["extra"]
+        assert side["concurrent_searches"] == (2 if m == "card" else 1)
+        assert all((repo / f"out/replication/{m}/runs/seed{s}/search.log").is_file() == (m == "card")
+                   for s in g["search_seeds"])
     rt = pd.read_csv(repo / "out/replication_table/replication_table.csv")
     assert set(rt["method"]) == set(g["methods"])
     assert (rt["search_n"] == len(g["search_seeds"])).all() and (rt["train_n"] >= 1).all()
