@@ -11,6 +11,16 @@ per learned run x H x test episode (label, setting, H, training seed, scenario, 
 plus the classical policies' episodes, so the claims of the snapshot use the paired
 per-scenario statistics (:func:`evonav.report.claims.load_snapshot`). Models, notebooks and
 the run cache stay in the run.
+
+``--merge`` adds a run of some settings (or some stages) to a folder that holds others, e.g.
+one setting's half run in two parts on machines that do not keep ``out/`` (searches, then final
+rows with the winners put back by ``scripts/restore_winners.py``): the per-setting files are
+copied as usual; ``stage_times.csv``, ``tidy_baselines_learned.csv`` and ``episodes.csv.gz``
+keep their rows of the other settings and get this run's; ``params.yaml`` is kept when this
+run's differs from it only in ``settings`` (else this run's is written as
+``params_<settings>.yaml`` and the differing groups are printed); the run's own (partial) main
+table is not copied: rebuild it from the merged folder with ``python -m
+evonav.report.snapshot_table DST`` and the claims with ``python -m evonav.report.claims DST``.
 """
 
 from __future__ import annotations
@@ -88,13 +98,45 @@ def _episodes(run_root: Path, tidy: pd.DataFrame) -> pd.DataFrame:
     return rows[(rows["train_seed"] != -1) | rows["setting"].isin(set(tidy["setting"]))]
 
 
-def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "table_main"
-             ) -> list[str]:
+def _merge_rows(old: Path, new: pd.DataFrame, settings: list[str], key: str = "setting"
+                ) -> pd.DataFrame:
+    """``old``'s rows of the other settings, then ``new``'s of ``settings``."""
+    keep = pd.read_csv(old) if old.is_file() else pd.DataFrame()
+    if len(keep) and key in keep:
+        keep = keep[~keep[key].isin(settings)]
+    if len(new) and key in new:
+        new = new[new[key].isin(settings)]
+    return pd.concat([keep, new], ignore_index=True)
+
+
+def _params_merge(run_root: Path, dst: Path, settings: list[str], copied: list[str]) -> None:
+    """Keep ``dst/params.yaml`` when the run's params differ from it only in ``settings``."""
+    import yaml
+
+    src, cur = run_root / "params.yaml", dst / "params.yaml"
+    if not src.is_file():
+        return
+    if not cur.is_file():
+        _copy(src, cur, copied)
+        return
+    a, b = yaml.safe_load(src.read_text()) or {}, yaml.safe_load(cur.read_text()) or {}
+    diff = sorted(k for k in set(a) | set(b) if k != "settings" and a.get(k) != b.get(k))
+    if diff:
+        name = f"params_{'_'.join(settings)}.yaml"
+        _copy(src, dst / name, copied)
+        print(f"params: this run differs from {cur} in {diff}; written as {name}")
+
+
+def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "table_main",
+             merge: bool = False) -> list[str]:
     """Copy the files listed in the module docstring; ``table_dir``: the ``table_main`` output
-    folder under ``out/`` (another one when the table was made by hand from a partial run)."""
+    folder under ``out/`` (another one when the table was made by hand from a partial run);
+    ``merge``: add this run's settings to a folder holding others (module docstring)."""
     out = run_root / "out"
     copied: list[str] = []
     dst.mkdir(parents=True, exist_ok=True)
+    if merge:
+        return _snapshot_merge(run_root, dst, settings, copied)
     for s in settings:
         for st in SEARCH:
             _copy(out / st / s / "metrics.json", dst / f"metrics_{st}_{s}.json", copied)
@@ -121,6 +163,47 @@ def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "t
     _episodes(run_root, tidy).to_csv(dst / "episodes.csv.gz", index=False,
                                      compression={"method": "gzip", "mtime": 0})  # same bytes each time
     copied.append("episodes.csv.gz")
+    return copied
+
+
+def _snapshot_merge(run_root: Path, dst: Path, settings: list[str], copied: list[str]
+                    ) -> list[str]:
+    out = run_root / "out"
+    part: list[Path] = []  # this run's final-evaluation tables
+    for s in settings:
+        for st in SEARCH:
+            _copy(out / st / s / "metrics.json", dst / f"metrics_{st}_{s}.json", copied)
+            _copy(out / st / s / "history.csv", dst / f"history_{st}_{s}.csv", copied)
+            _copy(out / st / s / "costs.csv", dst / f"costs_{st}_{s}.csv", copied)
+        for st, pat in WINNERS.items():
+            _copy(out / pat.format(s=s), dst / f"winner_{st}_{s}.py", copied)
+        for st in FINAL:
+            _copy(out / st / s / "tidy.csv", dst / f"tidy_{st}_{s}.csv", copied)
+            if (out / st / s / "tidy.csv").is_file():
+                part.append(out / st / s / "tidy.csv")
+    bl = out / "baselines_learned" / "tidy.csv"
+    if bl.is_file():
+        _merge_rows(dst / "tidy_baselines_learned.csv", pd.read_csv(bl), settings).to_csv(
+            dst / "tidy_baselines_learned.csv", index=False)
+        copied.append("tidy_baselines_learned.csv")
+        part.append(bl)
+    _copy(out / "baselines_classical" / "summary.csv", dst / "classical_summary.csv", copied)
+    _params_merge(run_root, dst, settings, copied)
+    times = _stage_times(run_root)
+    if len(times):
+        old = dst / "stage_times.csv"
+        both = pd.concat([pd.read_csv(old) if old.is_file() else pd.DataFrame(), times],
+                         ignore_index=True)
+        both.drop_duplicates(["folder", "started"], keep="last").sort_values("started").to_csv(
+            old, index=False)
+        copied.append("stage_times.csv")
+    if part:
+        tidy = pd.concat([pd.read_csv(p) for p in part], ignore_index=True)
+        tidy = tidy[tidy["setting"].isin(settings)]
+        eps = dst / "episodes.csv.gz"
+        _merge_rows(eps, _episodes(run_root, tidy), settings).to_csv(
+            eps, index=False, compression={"method": "gzip", "mtime": 0})
+        copied.append("episodes.csv.gz")
     return copied
 
 
@@ -181,9 +264,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settings", nargs="+", default=["random", "no_random"])
     ap.add_argument("--table-dir", default="table_main",
                     help="the main table's folder under out/ (default table_main)")
+    ap.add_argument("--merge", action="store_true",
+                    help="add this run's settings to a folder holding others (see the docstring)")
     a = ap.parse_args(argv)
-    files = snapshot(a.run_root, a.dst, a.settings, a.table_dir)
-    (a.dst / "summary.md").write_text(summary_md(a.dst, a.settings))
+    files = snapshot(a.run_root, a.dst, a.settings, a.table_dir, merge=a.merge)
+    every = a.settings
+    if a.merge:  # the summary covers every setting the folder now holds
+        every = [s for s in ("random", "no_random")
+                 if any(a.dst.glob(f"*_{s}.*")) or s in a.settings]
+    (a.dst / "summary.md").write_text(summary_md(a.dst, every))
     print(f"{a.dst}: {len(files) + 1} files")
     return 0
 
