@@ -95,6 +95,10 @@ def half_table(folder: Path, setting: str, cores: int, speedup: float) -> pd.Dat
     (their recorded wall seconds, packed by round), at least the stage process's own CPU."""
     times = pd.read_csv(folder / "stage_times.csv")
     times = times[(times["status"] == "ok") & (times["folder"] != "out/table_main_partial")]
+    # a folder that merges settings (snapshot_results.py --merge): this setting's stage runs
+    # and the ones that serve every setting (classical, learned baselines, the table)
+    last = times["folder"].str.rsplit("/", n=1).str[-1]
+    times = times[(last == setting) | ~last.isin(("random", "no_random"))]
     rows = []
     for _, t in times.iterrows():
         stage = str(t["stage"])

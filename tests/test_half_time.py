@@ -31,6 +31,8 @@ def _snapshot(tmp_path: Path) -> Path:
          "wall_s": 230.0, "cpu_s": 25.0, "training_cpu_s": 300.0},
         {"folder": "out/table_main_partial", "stage": "table_main", "status": "ok",
          "wall_s": 9.0, "cpu_s": 1.0, "training_cpu_s": None},
+        {"folder": "out/card/random", "stage": "card", "status": "ok",  # the other setting
+         "wall_s": 999.0, "cpu_s": 20.0, "training_cpu_s": 400.0},
     ]).to_csv(tmp_path / "stage_times.csv", index=False)
     pd.DataFrame({"stage": "card", "round": [0, 1, 2, 3], "cpu_s": [100.0] * 4,
                   "wall_s": [105.0] * 4}).to_csv(tmp_path / "costs_card_no_random.csv", index=False)
