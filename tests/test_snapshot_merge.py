@@ -119,8 +119,10 @@ def test_restore_refuses_a_missing_winner(tmp_path):
 
 
 def test_snapshot_table_rebuilds_the_committed_pipeline_table(tmp_path):
-    """On a copy of the committed w/o random snapshot, the table built from the folder is the
-    one the table_main stage wrote in the run: the same markdown, per-H summary and cells."""
+    """On a copy of the committed snapshot, the table built from the folder is the committed
+    one: the same markdown, per-H summary and cells. (Written when the folder held the w/o random
+    half only, whose table the table_main stage had made in the run: the two were equal; since
+    the w/ random rows were merged, the committed table is this module's.)"""
     src = REPO / "docs/results/laptop-h20"
     dst = tmp_path / "h20"
     shutil.copytree(src, dst)
