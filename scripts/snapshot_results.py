@@ -98,6 +98,19 @@ def _episodes(run_root: Path, tidy: pd.DataFrame) -> pd.DataFrame:
     return rows[(rows["train_seed"] != -1) | rows["setting"].isin(set(tidy["setting"]))]
 
 
+def _copy_setting(out: Path, dst: Path, s: str, copied: list[str]) -> None:
+    """One setting's files: the search stages' metrics / history / costs, the winners and the
+    final stages' per-seed rows."""
+    for st in SEARCH:
+        _copy(out / st / s / "metrics.json", dst / f"metrics_{st}_{s}.json", copied)
+        _copy(out / st / s / "history.csv", dst / f"history_{st}_{s}.csv", copied)
+        _copy(out / st / s / "costs.csv", dst / f"costs_{st}_{s}.csv", copied)
+    for st, pat in WINNERS.items():
+        _copy(out / pat.format(s=s), dst / f"winner_{st}_{s}.py", copied)
+    for st in FINAL:
+        _copy(out / st / s / "tidy.csv", dst / f"tidy_{st}_{s}.csv", copied)
+
+
 def _merge_rows(old: Path, new: pd.DataFrame, settings: list[str], key: str = "setting"
                 ) -> pd.DataFrame:
     """``old``'s rows of the other settings, then ``new``'s of ``settings``."""
@@ -138,14 +151,7 @@ def snapshot(run_root: Path, dst: Path, settings: list[str], table_dir: str = "t
     if merge:
         return _snapshot_merge(run_root, dst, settings, copied)
     for s in settings:
-        for st in SEARCH:
-            _copy(out / st / s / "metrics.json", dst / f"metrics_{st}_{s}.json", copied)
-            _copy(out / st / s / "history.csv", dst / f"history_{st}_{s}.csv", copied)
-            _copy(out / st / s / "costs.csv", dst / f"costs_{st}_{s}.csv", copied)
-        for st, pat in WINNERS.items():
-            _copy(out / pat.format(s=s), dst / f"winner_{st}_{s}.py", copied)
-        for st in FINAL:
-            _copy(out / st / s / "tidy.csv", dst / f"tidy_{st}_{s}.csv", copied)
+        _copy_setting(out, dst, s, copied)
     _copy(out / "baselines_learned" / "tidy.csv", dst / "tidy_baselines_learned.csv", copied)
     _copy(out / "baselines_classical" / "summary.csv", dst / "classical_summary.csv", copied)
     tm = out / table_dir
@@ -171,16 +177,8 @@ def _snapshot_merge(run_root: Path, dst: Path, settings: list[str], copied: list
     out = run_root / "out"
     part: list[Path] = []  # this run's final-evaluation tables
     for s in settings:
-        for st in SEARCH:
-            _copy(out / st / s / "metrics.json", dst / f"metrics_{st}_{s}.json", copied)
-            _copy(out / st / s / "history.csv", dst / f"history_{st}_{s}.csv", copied)
-            _copy(out / st / s / "costs.csv", dst / f"costs_{st}_{s}.csv", copied)
-        for st, pat in WINNERS.items():
-            _copy(out / pat.format(s=s), dst / f"winner_{st}_{s}.py", copied)
-        for st in FINAL:
-            _copy(out / st / s / "tidy.csv", dst / f"tidy_{st}_{s}.csv", copied)
-            if (out / st / s / "tidy.csv").is_file():
-                part.append(out / st / s / "tidy.csv")
+        _copy_setting(out, dst, s, copied)
+        part += [out / st / s / "tidy.csv" for st in FINAL if (out / st / s / "tidy.csv").is_file()]
     bl = out / "baselines_learned" / "tidy.csv"
     if bl.is_file():
         _merge_rows(dst / "tidy_baselines_learned.csv", pd.read_csv(bl), settings).to_csv(

@@ -41,7 +41,6 @@ digest, search env-steps and CPU seconds, training seed, the final metrics at
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import os
@@ -228,10 +227,9 @@ def _run_searches(params: Mapping[str, Any], cfg: ReplicationConfig, outdir: Pat
                 for s in cfg.search_seeds]
     log(f"{cfg.method}: {len(cfg.search_seeds)} searches, {cfg.concurrent} side by side "
         f"(logs in {outdir / 'runs'}/seed<s>/search.log)")
-    plain = copy.deepcopy(dict(params))
     fields: dict[int, dict[str, Any]] = {}
     with _executor(cfg.concurrent) as pool:
-        futs = {pool.submit(_search_job, plain, cfg, s, outdir / "runs" / f"seed{s}"): s
+        futs = {pool.submit(_search_job, params, cfg, s, outdir / "runs" / f"seed{s}"): s
                 for s in cfg.search_seeds}
         for fut, s in futs.items():
             try:
