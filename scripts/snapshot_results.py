@@ -36,7 +36,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from evonav.report.claims import episode_rows  # noqa: E402
+from evonav.report.claims import episode_rows, snapshot_tidy  # noqa: E402
 
 SEARCH = ("stage1", "stage2", "stage3", "eureka", "card")
 FINAL = ("final_evonav", "final_eureka", "final_card")
@@ -236,8 +236,7 @@ def summary_md(dst: Path, settings: list[str]) -> str:
     if rows:
         lines += ["| setting | search stage | env-steps trained | budget | training CPU-s | winner |",
                   "|---|---|---|---|---|---|", *rows, ""]
-    frames = [pd.read_csv(f) for f in sorted(dst.glob("tidy_*.csv"))
-              if not f.name.startswith("tidy_ablation")]
+    frames = [pd.read_csv(f) for f in snapshot_tidy(dst)]
     if not frames:
         return "\n".join(lines) + "\n"
     tidy = pd.concat(frames, ignore_index=True)

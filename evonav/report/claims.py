@@ -183,13 +183,18 @@ def load(tidy_files: Sequence[Path], classical_summary: Path | None = None, *,
 SNAPSHOT_EPISODES = "episodes.csv.gz"
 
 
+def snapshot_tidy(folder: str | Path) -> list[Path]:
+    """A committed results folder's final-evaluation tables: ``tidy_*.csv`` less the ablation's."""
+    return [Path(p) for p in sorted(glob.glob(str(Path(folder) / "tidy_*.csv")))
+            if not Path(p).name.startswith("tidy_ablation")]
+
+
 def load_snapshot(folder: str | Path) -> Outcomes:
     """A committed results folder (``tidy_*.csv`` less the ablation's, ``classical_summary.csv``).
     Its run folders are not committed: with :data:`SNAPSHOT_EPISODES` (one row per row x setting
     x H x training seed x test scenario) the reading is paired, else per-seed counts."""
     folder = Path(folder)
-    tidy = [Path(p) for p in sorted(glob.glob(str(folder / "tidy_*.csv")))
-            if not Path(p).name.startswith("tidy_ablation")]
+    tidy = snapshot_tidy(folder)
     eps = folder / SNAPSHOT_EPISODES
     if eps.is_file():
         rows = pd.read_csv(eps)
@@ -342,5 +347,5 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["Claim", "Outcomes", "load", "load_snapshot", "sentence", "claims", "best_sentence",
+__all__ = ["Claim", "Outcomes", "load", "snapshot_tidy", "load_snapshot", "sentence", "claims", "best_sentence",
            "render", "update_readme", "snapshot_block", "main", "BEGIN", "END"]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 #: Method label (as in the main table) -> the search stages whose metrics name its proposer.
 SEARCH_STAGES: Mapping[str, tuple[str, ...]] = {"EvoNav": ("stage1", "stage2", "stage3"),
@@ -36,16 +36,14 @@ def proposer_reading(proposer: str | None) -> str:
     return f"LLM {p.split(':', 1)[1] if p.startswith('llm:') else p}"
 
 
-def search_proposers(root: str | Path = ".", settings: Sequence[str] = SETTINGS
-                     ) -> dict[str, list[str]]:
-    """``{method: sorted proposer labels}`` read from ``out/<stage>/<setting>/metrics.json`` of
-    each method's search stages (methods without any file are left out)."""
+def proposers_from(paths_of: Any) -> dict[str, list[str]]:
+    """``{method: sorted proposer labels}`` from the ``metrics.json`` files ``paths_of(stage)``
+    lists for each of a method's search stages (methods without any file are left out)."""
     out: dict[str, list[str]] = {}
     for method, stages in SEARCH_STAGES.items():
         names = set()
         for stage in stages:
-            for s in settings:
-                p = Path(root) / "out" / stage / s / "metrics.json"
+            for p in paths_of(stage):
                 if p.is_file():
                     try:
                         name = json.loads(p.read_text()).get("proposer")
@@ -56,6 +54,14 @@ def search_proposers(root: str | Path = ".", settings: Sequence[str] = SETTINGS
         if names:
             out[method] = sorted(names)
     return out
+
+
+def search_proposers(root: str | Path = ".", settings: Sequence[str] = SETTINGS
+                     ) -> dict[str, list[str]]:
+    """``{method: sorted proposer labels}`` read from ``out/<stage>/<setting>/metrics.json`` of
+    each method's search stages (methods without any file are left out)."""
+    return proposers_from(lambda stage: [Path(root) / "out" / stage / s / "metrics.json"
+                                         for s in settings])
 
 
 def table_note(proposers: Mapping[str, Sequence[str]]) -> str:
@@ -77,5 +83,5 @@ def table_note(proposers: Mapping[str, Sequence[str]]) -> str:
     return text + "\n"
 
 
-__all__ = ["SEARCH_STAGES", "is_offline", "proposer_reading", "search_proposers",
+__all__ = ["SEARCH_STAGES", "is_offline", "proposer_reading", "proposers_from", "search_proposers",
            "table_note"]

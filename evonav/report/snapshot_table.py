@@ -16,8 +16,6 @@ evonav.report.claims <folder>``), which reads the same tidy files and ``episodes
 from __future__ import annotations
 
 import argparse
-import glob
-import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -26,65 +24,34 @@ import yaml
 
 from evonav.report import proposer_reading as pr
 from evonav.report import table_main as tm
-from evonav.report.budget_labels import budget_notes, stated_final_budget
+from evonav.report.claims import snapshot_tidy
 from evonav.runrecord import write_json
-
-
-def snapshot_tidy(folder: Path) -> list[Path]:
-    """The folder's final-evaluation tables (``tidy_*.csv`` less the ablation's)."""
-    return [Path(p) for p in sorted(glob.glob(str(folder / "tidy_*.csv")))
-            if not Path(p).name.startswith("tidy_ablation")]
 
 
 def snapshot_proposers(folder: Path) -> dict[str, list[str]]:
     """``{method: proposer labels}`` from the folder's ``metrics_<stage>_<setting>.json``."""
-    out: dict[str, list[str]] = {}
-    for method, stages in pr.SEARCH_STAGES.items():
-        names = set()
-        for stage in stages:
-            for p in sorted(folder.glob(f"metrics_{stage}_*.json")):
-                try:
-                    name = json.loads(p.read_text()).get("proposer")
-                except (ValueError, AttributeError):
-                    name = None
-                if name:
-                    names.add(str(name))
-        if names:
-            out[method] = sorted(names)
-    return out
+    return pr.proposers_from(lambda stage: sorted(Path(folder).glob(f"metrics_{stage}_*.json")))
 
 
 def build(folder: str | Path, params: Mapping[str, Any]) -> dict[str, Any]:
     """Write the table files into ``folder``; returns their paths and the headline metrics."""
     folder = Path(folder)
-    t = params.get("table_main") or {}
-    human_num = int(t.get("human_num", 20))
     files = snapshot_tidy(folder)
     if not files:
         raise FileNotFoundError(f"{folder}: no tidy_*.csv to build the main table from")
-    tidy = tm.load_tidy(files)
     cpath = folder / "classical_summary.csv"
     classical = pd.read_csv(cpath) if cpath.is_file() else None
-    cells = tm.ours_cells(tidy, classical, human_num)
-    final = stated_final_budget(params)
-    long = tm.build_long(cells, tm.load_paper_values(), human_num, final, budget_notes(params))
-    # sources name the snapshot's own files (the classical rows cite the stage's path)
-    long["source"] = long["source"].map(
-        lambda s: s if not isinstance(s, str) else s.replace(str(folder) + "/", "").replace(
-            tm.CLASSICAL_SUMMARY, "classical_summary.csv"))
-    wide = tm.wide_text(long)
     out = {"csv": folder / "main_table.csv", "md": folder / "main_table.md",
            "tex": folder / "main_table.tex", "per_h": folder / "per_h.csv",
            "figure": folder / "main_table_bars.png", "metrics": folder / "metrics_table_main.json"}
-    long.to_csv(out["csv"], index=False)
-    out["md"].write_text(tm.to_markdown(wide, human_num, tm.stated_budget_line(long, final))
-                         + pr.table_note(snapshot_proposers(folder)))
-    out["tex"].write_text(tm.to_latex(long, human_num))
-    per_h = tm.per_h_summary(tidy, classical)
-    per_h.to_csv(out["per_h"], index=False)
-    tm.plot_bars(per_h, out["figure"])
-    metrics = tm.headline(long)
-    metrics["final_budget_env_steps"] = final
+
+    def source(s: Any) -> Any:
+        # sources name the snapshot's own files (the classical rows cite the stage's path)
+        return s if not isinstance(s, str) else s.replace(str(folder) + "/", "").replace(
+            tm.CLASSICAL_SUMMARY, "classical_summary.csv")
+
+    _, _, metrics = tm.write_table(tm.load_tidy(files), classical, params, out,
+                                   note=pr.table_note(snapshot_proposers(folder)), source=source)
     metrics["built_from"] = "snapshot"
     write_json(out["metrics"], metrics)
     return {"files": {k: str(v) for k, v in out.items()}, "metrics": metrics}
@@ -107,4 +74,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["snapshot_tidy", "snapshot_proposers", "build", "main"]
+__all__ = ["snapshot_proposers", "build", "main"]

@@ -28,7 +28,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from evonav.report.budget_labels import budget_line, row_label
+from evonav.report.budget_labels import (budget_line, budget_notes, row_label,
+                                         stated_final_budget)
 from evonav.report.figures import markdown_table, mean_std, save_figure
 
 METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
@@ -282,6 +283,34 @@ def headline(long: pd.DataFrame) -> dict[str, Any]:
     return out
 
 
-__all__ = ["ROWS", "METRICS", "TIDY_GLOBS", "load_paper_values", "find_tidy", "load_tidy",
+
+def write_table(tidy: pd.DataFrame, classical: pd.DataFrame | None, params: Mapping[str, Any],
+                files: Mapping[str, Path], note: str = "", paper: pd.DataFrame | None = None,
+                source: Any = None) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
+    """Build the main table at ``table_main.human_num`` from final-evaluation rows and the
+    classical summary, and write ``files``: ``csv`` (long), ``md`` (+ ``note``), ``tex``,
+    ``per_h`` and ``figure``. ``paper``: the paper's values (default :data:`PAPER_VALUES`);
+    ``source``: a function applied to every source cell (None = as built). Returns the long
+    table, the wide text table and the headline metrics (with ``final_budget_env_steps``); the
+    stage ``table_main`` and :mod:`evonav.report.snapshot_table` both write through here."""
+    human_num = int((params.get("table_main") or {}).get("human_num", 20))
+    final = stated_final_budget(params)
+    long = build_long(ours_cells(tidy, classical, human_num),
+                      load_paper_values() if paper is None else paper, human_num, final,
+                      budget_notes(params))
+    if source is not None:
+        long["source"] = long["source"].map(source)
+    wide = wide_text(long)
+    long.to_csv(files["csv"], index=False)
+    Path(files["md"]).write_text(to_markdown(wide, human_num, stated_budget_line(long, final)) + note)
+    Path(files["tex"]).write_text(to_latex(long, human_num))
+    per_h = per_h_summary(tidy, classical)
+    per_h.to_csv(files["per_h"], index=False)
+    plot_bars(per_h, files["figure"])
+    metrics = headline(long)
+    metrics["final_budget_env_steps"] = final
+    return long, wide, metrics
+
+__all__ = ["write_table", "ROWS", "METRICS", "TIDY_GLOBS", "load_paper_values", "find_tidy", "load_tidy",
            "ours_cells", "build_long", "wide_text", "to_markdown", "to_latex", "per_h_summary",
            "plot_bars", "stated_budget_line", "headline"]

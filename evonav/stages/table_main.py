@@ -17,7 +17,6 @@ import pandas as pd
 
 from evonav.report import claims as cl
 from evonav.report import proposer_reading as pr
-from evonav.report.budget_labels import budget_notes, stated_final_budget
 from evonav.report import table_main as tm
 from evonav.runrecord import start_run, write_json
 
@@ -37,22 +36,13 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
         cpath = root / tm.CLASSICAL_SUMMARY
         classical = pd.read_csv(cpath) if cpath.is_file() else None
         r.log("inputs: %s%s", [str(p) for p in tidy_files], f" + {cpath}" if classical is not None else "")
-        cells = tm.ours_cells(tidy, classical, human_num)
-        final = stated_final_budget(params)
-        long = tm.build_long(cells, tm.load_paper_values(paper_path), human_num, final,
-                             budget_notes(params))
-        wide = tm.wide_text(long)
         files = {"csv": outdir / "main_table.csv", "md": outdir / "main_table.md",
                  "tex": outdir / "main_table.tex", "per_h": outdir / "per_h.csv",
                  "figure": outdir / "bars.png", "claims": outdir / "claims.md",
                  "metrics": outdir / "metrics.json"}
-        long.to_csv(files["csv"], index=False)
-        files["md"].write_text(tm.to_markdown(wide, human_num, tm.stated_budget_line(long, final))
-                               + pr.table_note(pr.search_proposers(root)))
-        files["tex"].write_text(tm.to_latex(long, human_num))
-        per_h = tm.per_h_summary(tidy, classical)
-        per_h.to_csv(files["per_h"], index=False)
-        tm.plot_bars(per_h, files["figure"])
+        _, wide, metrics = tm.write_table(tidy, classical, params, files,
+                                          note=pr.table_note(pr.search_proposers(root)),
+                                          paper=tm.load_paper_values(paper_path))
         ceps = root / "out" / "baselines_classical" / "episodes.csv"
         data = cl.load(tidy_files, cpath, root=root,
                        classical_episodes=ceps if ceps.is_file() else None)
@@ -62,8 +52,6 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, root: str | os.PathLi
         files["claims"].write_text(cl.render(data, settings, hs))
         r.log("claims: %s statistics from %s", "paired" if data.paired else "unpaired",
               data.sources)
-        metrics = tm.headline(long)
-        metrics["final_budget_env_steps"] = final
         write_json(files["metrics"], metrics)
         r.extra["missing_rows"] = metrics["missing_rows"]
     return {"files": {k: str(v) for k, v in files.items()}, "metrics": metrics,
