@@ -88,6 +88,22 @@ def _span(jobs: list[tuple[int, float]], cores: int) -> float:
     return sum(pack(v, cores) for v in rounds.values())
 
 
+def _nearest_shared(times: pd.DataFrame, own: pd.Series) -> pd.DataFrame:
+    """Keep one run of each shared stage (a stage that serves every setting, e.g. the learned
+    baselines): where a merged folder holds several, the one that started nearest to this
+    setting's own stage runs (the median of their start times) is the run of this half."""
+    start = pd.to_datetime(times["started"], utc=True)
+    own = own.reindex(times.index, fill_value=False)
+    if not own.any():
+        return times
+    centre = start[own].median()
+    dist = (start - centre).abs()
+    keep = own.copy()
+    for _, idx in times[~own].groupby("stage").groups.items():
+        keep[dist.loc[idx].idxmin()] = True
+    return times[keep]
+
+
 def half_table(folder: Path, setting: str, cores: int, speedup: float) -> pd.DataFrame:
     """One row per stage of the half: measured wall, training CPU and the two floors (seconds).
 
@@ -99,6 +115,7 @@ def half_table(folder: Path, setting: str, cores: int, speedup: float) -> pd.Dat
     # and the ones that serve every setting (classical, learned baselines, the table)
     last = times["folder"].str.rsplit("/", n=1).str[-1]
     times = times[(last == setting) | ~last.isin(("random", "no_random"))]
+    times = _nearest_shared(times, last == setting)
     rows = []
     for _, t in times.iterrows():
         stage = str(t["stage"])

@@ -26,13 +26,13 @@ def test_pack_is_the_optimal_makespan(jobs, cores, want):
 def _snapshot(tmp_path: Path) -> Path:
     pd.DataFrame([
         {"folder": "out/card/no_random", "stage": "card", "status": "ok", "wall_s": 430.0,
-         "cpu_s": 20.0, "training_cpu_s": 400.0},
+         "started": "2026-12-20T02:00:00+00:00", "cpu_s": 20.0, "training_cpu_s": 400.0},
         {"folder": "out/final_card/no_random", "stage": "final_card", "status": "ok",
-         "wall_s": 230.0, "cpu_s": 25.0, "training_cpu_s": 300.0},
+         "started": "2026-12-20T03:00:00+00:00", "wall_s": 230.0, "cpu_s": 25.0, "training_cpu_s": 300.0},
         {"folder": "out/table_main_partial", "stage": "table_main", "status": "ok",
-         "wall_s": 9.0, "cpu_s": 1.0, "training_cpu_s": None},
+         "started": "2026-12-20T02:30:00+00:00", "wall_s": 9.0, "cpu_s": 1.0, "training_cpu_s": None},
         {"folder": "out/card/random", "stage": "card", "status": "ok",  # the other setting
-         "wall_s": 999.0, "cpu_s": 20.0, "training_cpu_s": 400.0},
+         "started": "2026-12-24T02:00:00+00:00", "wall_s": 999.0, "cpu_s": 20.0, "training_cpu_s": 400.0},
     ]).to_csv(tmp_path / "stage_times.csv", index=False)
     pd.DataFrame({"stage": "card", "round": [0, 1, 2, 3], "cpu_s": [100.0] * 4,
                   "wall_s": [105.0] * 4}).to_csv(tmp_path / "costs_card_no_random.csv", index=False)
@@ -55,6 +55,21 @@ def test_half_table_floors(tmp_path):
     assert fin["jobs floor s"] == 230 and fin["2-core floor s"] == 180
     fast = ht.half_table(tmp_path, "no_random", 2, 2.0).set_index("stage")
     assert fast.loc["card", "jobs floor s"] == 220  # candidate trainings halved
+
+
+def test_a_shared_stage_counts_once_from_the_run_of_this_half(tmp_path):
+    folder = _snapshot(tmp_path)
+    times = pd.read_csv(folder / "stage_times.csv")
+    shared = [{"folder": "out/baselines_learned", "stage": "baselines_learned", "status": "ok",
+               "started": day, "wall_s": wall, "cpu_s": 5.0, "training_cpu_s": None}
+              for day, wall in (("2026-12-20T04:00:00+00:00", 111.0),
+                                ("2026-12-24T04:00:00+00:00", 777.0))]
+    pd.concat([times, pd.DataFrame(shared)]).to_csv(folder / "stage_times.csv", index=False)
+    tab = ht.half_table(folder, "no_random", 2, 1.0)
+    rows = tab[tab["stage"] == "baselines_learned"]
+    assert len(rows) == 1 and rows["measured wall s"].item() == 111  # the 12-20 run's, not 12-24's
+    other = ht.half_table(folder, "random", 2, 1.0)
+    assert other.loc[other["stage"] == "baselines_learned", "measured wall s"].item() == 777
 
 
 def test_main_prints_totals(tmp_path, capsys):
