@@ -190,8 +190,11 @@ def _snapshot_merge(run_root: Path, dst: Path, settings: list[str], copied: list
     times = _stage_times(run_root)
     if len(times):
         old = dst / "stage_times.csv"
-        both = pd.concat([pd.read_csv(old) if old.is_file() else pd.DataFrame(), times],
-                         ignore_index=True)
+        prev = pd.read_csv(old) if old.is_file() else pd.DataFrame()
+        if len(prev):  # a re-run of a setting's stage replaces its record; shared stages stay
+            own = times["folder"][times["folder"].str.rsplit("/", n=1).str[-1].isin(settings)]
+            prev = prev[~prev["folder"].isin(set(own))]
+        both = pd.concat([prev, times], ignore_index=True)
         both.drop_duplicates(["folder", "started"], keep="last").sort_values("started").to_csv(
             old, index=False)
         copied.append("stage_times.csv")

@@ -99,6 +99,13 @@ def test_a_half_in_two_parts_merges_beside_the_other_setting(tmp_path):
     snap.snapshot(c, dst, ["random"], merge=True)
     assert len(pd.read_csv(dst / "episodes.csv.gz")) == len(eps)
     assert len(pd.read_csv(dst / "stage_times.csv")) == 5
+    # the w/o random half re-run later: its stage's record is replaced, the w/ random ones kept
+    _run_json(a / "out/final_evonav/no_random", "final_evonav", "2026-12-31T05")
+    snap.snapshot(a, dst, ["no_random"], merge=True)
+    times = pd.read_csv(dst / "stage_times.csv")
+    assert len(times) == 5
+    assert list(times.loc[times["folder"] == "out/final_evonav/no_random", "started"]) == [
+        "2026-12-31T05"]
 
 
 def test_merge_keeps_other_params_apart(tmp_path, capsys):
