@@ -30,6 +30,9 @@ from pathlib import Path
 
 import pandas as pd
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from evonav.report.stage_times import serving_setting  # noqa: E402
+
 #: Search stages whose trainings are listed in ``costs_<stage>_<setting>.csv`` with a ``round``.
 SEARCH = ("stage2", "stage3", "eureka", "card")
 #: Final-protocol stages whose trainings are the unique ``run_key`` rows of their tidy table.
@@ -88,22 +91,6 @@ def _span(jobs: list[tuple[int, float]], cores: int) -> float:
     return sum(pack(v, cores) for v in rounds.values())
 
 
-def _nearest_shared(times: pd.DataFrame, own: pd.Series) -> pd.DataFrame:
-    """Keep one run of each shared stage (a stage that serves every setting, e.g. the learned
-    baselines): where a merged folder holds several, the one that started nearest to this
-    setting's own stage runs (the median of their start times) is the run of this half."""
-    start = pd.to_datetime(times["started"], utc=True)
-    own = own.reindex(times.index, fill_value=False)
-    if not own.any():
-        return times
-    centre = start[own].median()
-    dist = (start - centre).abs()
-    keep = own.copy()
-    for _, idx in times[~own].groupby("stage").groups.items():
-        keep[dist.loc[idx].idxmin()] = True
-    return times[keep]
-
-
 def half_table(folder: Path, setting: str, cores: int, speedup: float) -> pd.DataFrame:
     """One row per stage of the half: measured wall, training CPU and the two floors (seconds).
 
@@ -112,10 +99,8 @@ def half_table(folder: Path, setting: str, cores: int, speedup: float) -> pd.Dat
     times = pd.read_csv(folder / "stage_times.csv")
     times = times[(times["status"] == "ok") & (times["folder"] != "out/table_main_partial")]
     # a folder that merges settings (snapshot_results.py --merge): this setting's stage runs
-    # and the ones that serve every setting (classical, learned baselines, the table)
-    last = times["folder"].str.rsplit("/", n=1).str[-1]
-    times = times[(last == setting) | ~last.isin(("random", "no_random"))]
-    times = _nearest_shared(times, last == setting)
+    # and the runs of the shared stages (classical, learned baselines, the table) of its half
+    times = times[serving_setting(times) == setting]
     rows = []
     for _, t in times.iterrows():
         stage = str(t["stage"])

@@ -15,8 +15,10 @@ the run cache stay in the run.
 ``--merge`` adds a run of some settings (or some stages) to a folder that holds others, e.g.
 one setting's half run in two parts on machines that do not keep ``out/`` (searches, then final
 rows with the winners put back by ``scripts/restore_winners.py``): the per-setting files are
-copied as usual; ``stage_times.csv``, ``tidy_baselines_learned.csv`` and ``episodes.csv.gz``
-keep their rows of the other settings and get this run's; ``params.yaml`` is kept when this
+copied as usual; ``tidy_baselines_learned.csv`` and ``episodes.csv.gz`` keep their rows of the
+other settings and get this run's; ``stage_times.csv`` gets this run's stage runs, each replacing
+the folder's earlier runs of that stage for the same settings (a shared stage's runs are matched
+to the half they served, :mod:`evonav.report.stage_times`); ``params.yaml`` is kept when this
 run's differs from it only in ``settings`` (else this run's is written as
 ``params_<settings>.yaml`` and the differing groups are printed); the run's own (partial) main
 table is not copied: rebuild it from the merged folder with ``python -m
@@ -37,6 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from evonav.report.claims import episode_rows, snapshot_tidy  # noqa: E402
+from evonav.report.stage_times import serving_setting  # noqa: E402
 
 SEARCH = ("stage1", "stage2", "stage3", "eureka", "card")
 FINAL = ("final_evonav", "final_eureka", "final_card")
@@ -191,9 +194,10 @@ def _snapshot_merge(run_root: Path, dst: Path, settings: list[str], copied: list
     if len(times):
         old = dst / "stage_times.csv"
         prev = pd.read_csv(old) if old.is_file() else pd.DataFrame()
-        if len(prev):  # a re-run of a setting's stage replaces its record; shared stages stay
-            own = times["folder"][times["folder"].str.rsplit("/", n=1).str[-1].isin(settings)]
-            prev = prev[~prev["folder"].isin(set(own))]
+        if len(prev):  # a stage this run re-ran for its settings replaces that half's runs of it
+            # (a shared stage's old runs of the other settings stay)
+            prev = prev[~(prev["stage"].isin(set(times["stage"]))
+                          & serving_setting(prev).isin(settings))]
         both = pd.concat([prev, times], ignore_index=True)
         both.drop_duplicates(["folder", "started"], keep="last").sort_values("started").to_csv(
             old, index=False)

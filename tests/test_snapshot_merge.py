@@ -48,6 +48,7 @@ def _finals(root: Path, setting: str, params: dict) -> None:
     (root / "out/baselines_learned").mkdir(parents=True, exist_ok=True)
     shutil.copyfile(cn, root / "out/baselines_learned/tidy.csv")
     _run_json(root / f"out/final_evonav/{setting}", "final_evonav", f"2026-12-2{len(setting)}T01")
+    _run_json(root / "out/baselines_learned", "baselines_learned", f"2026-12-2{len(setting)}T02")
     (root / "params.yaml").write_text(yaml.safe_dump(params))
 
 
@@ -90,7 +91,7 @@ def test_a_half_in_two_parts_merges_beside_the_other_setting(tmp_path):
     pd.testing.assert_frame_equal(eps[eps["setting"] == "no_random"].reset_index(drop=True),
                                   before.reset_index(drop=True))
     times = pd.read_csv(dst / "stage_times.csv")
-    assert len(times) == 5 and list(times["started"]) == sorted(times["started"])
+    assert len(times) == 7 and list(times["started"]) == sorted(times["started"])
     data = C.load_snapshot(dst)  # both halves read paired
     assert data.paired and set(data.rows["setting"]) == {"no_random", "random"}
     block = C.render(data, ["random", "no_random"], [20], reps=500)
@@ -98,14 +99,18 @@ def test_a_half_in_two_parts_merges_beside_the_other_setting(tmp_path):
     # a merge again (the same part) replaces its rows instead of adding them twice
     snap.snapshot(c, dst, ["random"], merge=True)
     assert len(pd.read_csv(dst / "episodes.csv.gz")) == len(eps)
-    assert len(pd.read_csv(dst / "stage_times.csv")) == 5
-    # the w/o random half re-run later: its stage's record is replaced, the w/ random ones kept
+    assert len(pd.read_csv(dst / "stage_times.csv")) == 7
+    # the w/o random half re-run later: its stages' records are replaced, the w/ random ones
+    # kept, and of the shared stage only the w/o random half's old run goes
     _run_json(a / "out/final_evonav/no_random", "final_evonav", "2026-12-31T05")
+    _run_json(a / "out/baselines_learned", "baselines_learned", "2026-12-31T04")
     snap.snapshot(a, dst, ["no_random"], merge=True)
     times = pd.read_csv(dst / "stage_times.csv")
-    assert len(times) == 5
+    assert len(times) == 7
     assert list(times.loc[times["folder"] == "out/final_evonav/no_random", "started"]) == [
         "2026-12-31T05"]
+    assert list(times.loc[times["folder"] == "out/baselines_learned", "started"]) == [
+        "2026-12-26T02", "2026-12-31T04"]
 
 
 def test_merge_keeps_other_params_apart(tmp_path, capsys):
