@@ -2,7 +2,7 @@
 # Switch preset with:  evonav preset smoke|laptop|workstation|paper   (copies presets/<name>.yaml over params.yaml)
 preset: laptop
 seed: 0
-settings: [no_random]        # the settings the search and final-evaluation stages run in (DVC foreach)
+settings: [random, no_random]        # the settings the search and final-evaluation stages run in (DVC foreach)
 machine:                  # what this preset is sized for (a 2-core CPU machine, no GPU); read only by `evonav plan` (its hour estimates)
   cores: 2
   gpus: 0
@@ -12,7 +12,7 @@ sim:                      # evonav.sim.SimConfig overrides on top of each settin
   max_human_num: 20
 
 eval:                     # evaluation of classical and trained policies on the fixed test manifest
-  episodes: 100
+  episodes: 500           # E of the SF / ORCA rows (test manifest), as final_eval.episodes for the learned rows (issue 26: E = 500 at every preset but smoke)
   human_num: 20
   batch_size: 128         # env slots stepped together in every trained-policy evaluation (speed and memory only: results do not depend on it)
 
@@ -180,7 +180,7 @@ behaviour:                # trajectories of trained and classical policies on th
   gifs: 1                 # the first gifs chosen scenarios get a GIF per policy
 
 overview:                 # the last stage: every table and figure of the run in one place
-  analyses: [ablation, proxy_consistency, llm_comparison, cost, behaviour]   # issue-15 stages shown (missing ones say so)
+  analyses: [ablation, proxy_consistency, llm_comparison, cost, behaviour, replication_table]   # issue-15 stages shown (missing ones say so)
 llm_comparison:           # the paper's LLM comparison: the EvoNav search once per proposer configuration, each winner retrained and evaluated by the final protocol (docs/fidelity.md "LLM comparison")
   stages: 1               # search stages per configuration: 1 (Stage I, winner R1[0]) | 2 (I+II, R2[0]) | 3 (full search, Stage III's best)
   setting: null           # simulator setting (null = the first of settings)
@@ -190,6 +190,15 @@ llm_comparison:           # the paper's LLM comparison: the EvoNav search once p
   runs:                   # label (folder out/llm_comparison/runs/<label>), size, transcript (a recorded run folder to replay, null = record), then llm keys
     - {label: offline-expert, size: null, proposer: offline, offline_library: expert, base_url: null, model: null, temperature: 1.0, transcript: null}
     - {label: offline-neutral, size: null, proposer: offline, offline_library: neutral, base_url: null, model: null, temperature: 1.0, transcript: null}
+
+replication:              # search-level replication (stage replication, one DVC entry per method): each method's whole search again with other search seeds, each winner retrained once by the final protocol (docs/fidelity.md "Search-level replication")
+  methods: [evonav, eureka, card]   # final_eval.methods keys of the reward-design methods replicated (one entry each)
+  setting: no_random       # simulator setting of every replicated search (null = the first of settings)
+  search_seeds: [1, 2, 3]   # the top-level seed of each replicated search (0 is the main table's search)
+  seed_stride: 100        # search seed s trains its search candidates with seeds t + seed_stride x s (t: stage2 / stage3 train_seeds)
+  train_seed: null        # the one final training seed of every winner (null = the first of final_eval.train_seeds)
+  human_num: null         # H of the replication table (null = table_main.human_num)
+  concurrent_searches: null  # searches run side by side, each with its share of the workers (null = auto: 2 for CARD, which trains one candidate at a time; 1 for EvoNav and Eureka)
 
 cost:                     # the paper's cost table (tab:cost_simple) from the recorded accounting of every stage (docs/fidelity.md "Cost")
   settings: null          # settings to tabulate (null = settings)
