@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-#: The simulator settings a stage folder can end in.
-SETTINGS = ("random", "no_random")
+from evonav.sim.config import SETTINGS  # the simulator settings a stage folder can end in
 
 
 def folder_setting(times: pd.DataFrame) -> pd.Series:
