@@ -21,11 +21,12 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import pandas as pd
 
+from evonav.sim.config import SETTINGS
+
 MISSING = "missing (stage not run)"
 #: Top-level folders of out/ that are per-setting (``out/<stage>/<setting>/``).
 PER_SETTING = ("stage1", "stage2", "stage3", "eureka", "card", "card_trainall", "final_evonav",
                "final_eureka", "final_card")
-SETTINGS = ("random", "no_random")
 #: Section titles of the issue-15 analyses (others: the stage name).
 ANALYSIS_TITLES = {"ablation": "Stage ablation (paper Table 2)",
                    "proxy_consistency": "Proxy consistency (Stage I -> II -> III)",

@@ -14,10 +14,11 @@ import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from evonav.sim.config import SETTINGS
+
 #: Method label (as in the main table) -> the search stages whose metrics name its proposer.
 SEARCH_STAGES: Mapping[str, tuple[str, ...]] = {"EvoNav": ("stage1", "stage2", "stage3"),
                                                 "Eureka": ("eureka",), "CARD": ("card",)}
-SETTINGS = ("random", "no_random")
 
 
 def is_offline(proposer: str | None) -> bool:

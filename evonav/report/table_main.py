@@ -31,6 +31,7 @@ import pandas as pd
 from evonav.report.budget_labels import (budget_line, budget_notes, row_label,
                                          stated_final_budget)
 from evonav.report.figures import markdown_table, mean_std, save_figure
+from evonav.sim.config import SETTINGS
 
 METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
 #: Shown in percent (our tables store SR CR TR as fractions).
@@ -38,7 +39,6 @@ PERCENT = ("SR", "CR", "TR")
 #: Row order and the label of each method in the paper's table.
 ROWS = ("SF", "ORCA", "DS-RNN", "CrowdNav++", "Eureka", "CARD", "EvoNav")
 CLASSICAL = {"social_force": "SF", "orca": "ORCA"}
-SETTINGS = ("random", "no_random")
 SETTING_TITLES = {"random": "w/ random", "no_random": "w/o random"}
 #: Where the final-evaluation stages write their tidy tables (relative to the repo root).
 TIDY_GLOBS = ("out/baselines_learned/tidy.csv", "out/final_*/tidy.csv", "out/final_*/*/tidy.csv")

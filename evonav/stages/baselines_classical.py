@@ -35,13 +35,14 @@ import pandas as pd
 
 from evonav import progress
 from evonav.runrecord import start_run, write_json
+from evonav.sim.config import SETTINGS
 from evonav.sim.manifest import make_manifest
 from evonav.sim.metrics import flat_metrics, format_summary, summarize
 from evonav.sim.record import EpisodeRecord
 from evonav.sim.rollout import DEFAULT_BATCH_SIZE
 
 STAGE = "baselines_classical"
-DEFAULT_SETTINGS = ("random", "no_random")
+DEFAULT_SETTINGS = SETTINGS
 DEFAULT_POLICIES = ("orca", "orca_frozen", "social_force")
 #: Animation settings: every GIF_STRIDE-th state at GIF_FPS frames/s (2x real time at dt 0.25).
 GIF_STRIDE, GIF_FPS, GIF_DPI = 2, 4, 70
