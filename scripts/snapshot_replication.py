@@ -19,7 +19,8 @@ training seeds; DST (e.g. ``docs/results/laptop-h20/replication``) gets, per met
 
 and, for every method found, ``replication_table.{csv,md,png}`` and ``metrics.json`` from
 :mod:`evonav.stages.replication_table` run on those files and MAIN's final rows; ``params.yaml``
-is the first run root's. A run root whose ``params.yaml`` differs from the first in any group
+is the first run root's; ``tables.md``: the replication table, each entry's time and each
+search's spend, generated from those files (no prose of its own). A run root whose ``params.yaml`` differs from the first in any group
 except ``replication`` is refused: the table would mix protocols.
 """
 
@@ -131,7 +132,33 @@ def snapshot(dst: Path, main: Path, roots: list[Path]) -> list[str]:
     pd.DataFrame(searches).to_csv(dst / "searches.csv", index=False)
     pd.DataFrame(times).to_csv(dst / "entry_times.csv", index=False)
     _table(dst, main, params0 or {}, methods)
+    (dst / "tables.md").write_text(tables_md(dst))
     return methods
+
+
+def tables_md(dst: Path) -> str:
+    """Markdown generated from a snapshot folder: the replication table, each entry's wall and
+    CPU time (dataset + replication, as a fresh clone runs them), each search's spend."""
+    out = ["## Replication table", "", (dst / "replication_table.md").read_text().rstrip(), ""]
+    t = pd.read_csv(dst / "entry_times.csv")
+    out += ["## Entry times", "",
+            "| entry | runs | wall (min) | stage processes CPU-s | trainings CPU-s | CPU-h |",
+            "|---|---|---|---|---|---|"]
+    for m, g in t.groupby("method", sort=False):
+        wall = float(g["wall_s"].fillna(0).sum())
+        cpu, tr = float(g["cpu_s"].fillna(0).sum()), float(g["training_cpu_s"].fillna(0).sum())
+        out.append(f"| replication@{m} | {', '.join(g['run'])} | {wall / 60:.1f} | {cpu:,.0f} | "
+                   f"{tr:,.0f} | {(cpu + tr) / 3600:.2f} |")
+    s = pd.read_csv(dst / "searches.csv")
+    out += ["", "## Search spend per search seed", "",
+            "| method | search seed | stages | wall (min) | env-steps trained | training CPU-s | winner |",
+            "|---|---|---|---|---|---|---|"]
+    for (m, seed), g in s.groupby(["method", "search_seed"], sort=False):
+        out.append(f"| {m} | {int(seed)} | {' '.join(g['stage'])} | "
+                   f"{float(g['wall_s'].fillna(0).sum()) / 60:.1f} | "
+                   f"{int(g['env_steps'].fillna(0).sum()):,} | "
+                   f"{float(g['train_cpu_s'].fillna(0).sum()):,.0f} | {g['best_id'].iloc[-1]} |")
+    return "\n".join(out) + "\n"
 
 
 def _table(dst: Path, main: Path, params: dict[str, Any], methods: list[str]) -> None:

@@ -79,7 +79,7 @@ def test_two_run_roots_give_one_table_with_both_spreads(tmp_path: Path) -> None:
     for f in ("replication_evonav.csv", "metrics_replication_card.json", "tidy_replication_card.csv",
               "winner_evonav_s3.py", "winner_card_s3.py", "searches.csv", "entry_times.csv",
               "replication_table.csv", "replication_table.md", "replication_table.png",
-              "metrics.json", "params.yaml"):
+              "metrics.json", "params.yaml", "tables.md"):
         assert (dst / f).is_file(), f
     assert not (dst / "winner_card_s2.py").exists()  # that search found no valid reward
     s = pd.read_csv(dst / "searches.csv")
@@ -96,6 +96,9 @@ def test_two_run_roots_give_one_table_with_both_spreads(tmp_path: Path) -> None:
     assert sr.loc["evonav", "train_mean"] == pytest.approx(0.8)
     assert sr.loc["card", "search_n"] == 2 and sr.loc["card", "search_failed"] == 1
     assert "1 of 3" in (dst / "replication_table.md").read_text()
+    md = (dst / "tables.md").read_text()
+    assert "| replication@evonav | dataset (no_random), replication@evonav | 60.5 |" in md
+    assert "| evonav | 3 | stage1 stage2 stage3 | 3.0 | 6,000 | 60 | c3 |" in md
 
 
 def test_a_run_root_with_another_protocol_is_refused(tmp_path: Path) -> None:
