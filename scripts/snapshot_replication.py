@@ -41,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from evonav.search.budget import METHOD_STAGES  # noqa: E402
+from scripts.snapshot_results import _training_cpu  # noqa: E402
 
 
 def _json(p: Path) -> dict[str, Any]:
@@ -75,12 +76,7 @@ def _entry_time(root: Path, rep: Path, method: str, searches: list[dict[str, Any
                      "wall_s": d.get("wall_s"), "cpu_s": round(_run_cpu(d), 1),
                      "training_cpu_s": None})
     d = _json(rep / "run.json")
-    tidy = rep / "final" / "tidy.csv"
-    final_cpu = 0.0
-    if tidy.is_file():
-        t = pd.read_csv(tidy)
-        if "train_cpu_s" in t and "run_key" in t:
-            final_cpu = float(t.drop_duplicates("run_key")["train_cpu_s"].sum())
+    final_cpu = _training_cpu(rep / "final") or 0.0  # the protocol's tidy.csv, one value per run
     search_cpu = sum(float(r["train_cpu_s"] or 0) for r in searches)
     rows.append({"method": method, "run": f"replication@{method}", "started": d.get("started"),
                  "ended": d.get("ended"), "wall_s": d.get("wall_s"),
