@@ -225,6 +225,32 @@ def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataF
     return pd.DataFrame(out, columns=["reward", "q", "SR", "CR", "failed_seeds", "cpu_s"])
 
 
+def seed_noise(rows: pd.DataFrame, seeds) -> dict[str, float] | None:
+    """The spread of q across training seeds at one recipe, from its stored per-seed rows (one
+    per reward x seed): ``{"sd": pooled sd of q across seeds, "sd_eval": what independent
+    episodes alone would give, "n": rewards}``, or None with fewer than two seeds or rewards.
+
+    ``sd``: each reward's sample variance of q over its seeds, pooled over the rewards that have
+    every seed (mean; each has ``S - 1`` degrees of freedom, S the same for all). Every seed of a
+    recipe is evaluated on the same episodes (its manifest), so this is the noise of comparing two
+    trainings on one manifest, the comparison a keep rule makes (``stage2/3.keep_seed_sd``,
+    :mod:`evonav.search.paired`): it holds the training noise and how trained policies differ on
+    the same scenarios, not the scenario draw. ``sd_eval``, for scale: the sd of q from E
+    independent episodes, ``sqrt(mean((SR + CR - q**2) / E))`` (each episode scores +1 / -1 / 0).
+    ``sd`` below ``sd_eval`` says the seeds agree more than independent draws would: they share
+    the manifest's easy and hard scenarios."""
+    seeds = list(seeds)
+    if len(seeds) < 2:
+        return None
+    r = rows[rows["seed"].isin(seeds)]
+    full = [g for _, g in r.groupby("digest") if set(g["seed"]) == set(seeds)]
+    if len(full) < 2:
+        return None
+    var_q = float(np.mean([g["q"].var(ddof=1) for g in full]))
+    var_e = float(np.mean([((g["SR"] + g["CR"] - g["q"] ** 2) / g["episodes"]).mean() for g in full]))
+    return {"sd": float(np.sqrt(var_q)), "sd_eval": float(np.sqrt(var_e)), "n": len(full)}
+
+
 def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *,
                 scale: float = 1.0, episode_scale: float = 1.0, truth_seeds=(0, 1),
                 n_resamples: int = 2000, seed: int = 0
@@ -244,7 +270,8 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
         a, b = by_seed.columns[:2]
         seed_rho = rho_ci(by_seed[a], by_seed[b], n_resamples=n_resamples, seed=seed)
     info = {"truth_recipe": recipe_key(tcfg), "truth": describe_recipe(tcfg),
-            "truth_rewards": len(truth), "of": len(names), "truth_seed_rho": seed_rho}
+            "truth_rewards": len(truth), "of": len(names), "truth_seed_rho": seed_rho,
+            "truth_seed_noise": seed_noise(trows, tcfg.train_seeds)}
     out, scores = [], []
     for name, spec in FIDELITIES.items():
         cfg = fidelity_cfg(params, spec, scale=scale, episode_scale=episode_scale)
@@ -253,15 +280,26 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
         rho, lo, hi = (rho_ci(j["q"], j["q_truth"], n_resamples=n_resamples, seed=seed)
                        if len(j) >= 3 else (np.nan, np.nan, np.nan))
         cpu = float(f["cpu_s"].median()) if len(f) else np.nan  # robust to a process's warm-up
+        fr = store.rows(recipe_key(cfg))
+        noise = seed_noise(fr[fr["digest"].isin(set(digests.values()))], cfg.train_seeds)
         out.append({"fidelity": name, "what": spec["what"], "recipe": recipe_key(cfg),
                     "seeds": len(cfg.train_seeds), "H": cfg.human_nums[0], "n": len(j),
                     "CPU-s per reward": round(cpu, 1) if np.isfinite(cpu) else np.nan,
-                    "rho": rho, "lo": lo, "hi": hi})
+                    "rho": rho, "lo": lo, "hi": hi,
+                    "seed_sd": round(noise["sd"], 3) if noise else np.nan})
         if len(j) >= 3:
             scores.append(FidelityScore(name, cpu, rho, lo, hi, len(j)))
     # only fidelities measured on every reward that has a truth compete (an unfinished run
     # cannot win on a subset)
     return pd.DataFrame(out), choose_fidelity(scores, min_n=max(len(truth), 3)), info
+
+
+def _noise_line(what: str, noise: dict[str, float] | None) -> str:
+    if not noise:
+        return f"{what}, sd of q across training seeds: n/a."
+    return (f"{what}, sd of q across training seeds on the same episodes, over {noise['n']} "
+            f"rewards: {noise['sd']:.3f} (independent episodes alone would give "
+            f"{noise['sd_eval']:.3f}).")
 
 
 def _digest(source: str) -> str:
@@ -296,8 +334,11 @@ def cmd_table(args: argparse.Namespace) -> None:
             "", (f"Truth, first seed vs second: rho {sr[0]:.2f} [{sr[1]:.2f}, {sr[2]:.2f}] (a "
                  f"ceiling on what any fidelity can reach)." if sr
                  else "Truth, first seed vs second: n/a."), "",
+            _noise_line("Truth", info["truth_seed_noise"]), "",
             t[["fidelity", "what", "seeds", "H", "n", "CPU-s per reward", "rho [95% CI]",
-               "recipe"]].to_markdown(index=False), "",
+               "seed_sd", "recipe"]].to_markdown(index=False), "",
+            "seed_sd: at a fidelity with several seeds, the sd of q across its seeds on the same "
+            "episodes, pooled over rewards (what `keep_seed_sd` stands for).", "",
             f"**Choice** (cheapest with rho lower bound > 0 and rho >= 0.6): "
             f"{'' if choice.qualifies else 'NONE QUALIFIES; '}{choice.reason}", ""]
     print("\n".join(text))

@@ -268,3 +268,24 @@ def test_tiny_real_training_through_the_project_path(tmp_path):
     assert len(rows) == 1 and rows[0]["ok"] and rows[0]["episodes"] == 2
     assert rows[0]["train_cpu_s"] > 0 and rows[0]["env_steps"] >= 500
     assert measure_per_seed(cfg, {"seed": rset.extended_set()["seed"]}, store, tmp_path / "runs") == []
+
+
+def test_seed_noise_pools_the_spread_across_seeds():
+    """Two rewards x two seeds: sample variances 0.02 and 0.0 pool to 0.01; the independent-
+    episode scale is (SR + CR - q^2) / E; a reward lacking a seed, one seed, or one complete
+    reward give what they should."""
+    rows = pd.DataFrame([
+        {"digest": "a", "seed": 0, "q": 0.5, "SR": 0.7, "CR": 0.2, "episodes": 100},
+        {"digest": "a", "seed": 1, "q": 0.3, "SR": 0.6, "CR": 0.3, "episodes": 100},
+        {"digest": "b", "seed": 0, "q": 0.1, "SR": 0.4, "CR": 0.3, "episodes": 100},
+        {"digest": "b", "seed": 1, "q": 0.1, "SR": 0.4, "CR": 0.3, "episodes": 100},
+        {"digest": "c", "seed": 0, "q": 0.9, "SR": 0.9, "CR": 0.0, "episodes": 100},
+    ])
+    n = fs.seed_noise(rows, (0, 1))
+    var_e = np.mean([(0.9 - 0.25) / 100, (0.9 - 0.09) / 100, (0.7 - 0.01) / 100, (0.7 - 0.01) / 100])
+    assert n["n"] == 2, "a reward lacking a seed is left out"
+    assert n["sd"] == pytest.approx(np.sqrt(0.01))
+    assert n["sd_eval"] == pytest.approx(np.sqrt(var_e))
+    same = rows.assign(q=lambda d: d["digest"].map({"a": 0.4, "b": 0.1, "c": 0.9}))
+    assert fs.seed_noise(same, (0, 1))["sd"] == 0.0
+    assert fs.seed_noise(rows, (0,)) is None and fs.seed_noise(rows[rows.digest != "b"], (0, 1)) is None
