@@ -89,6 +89,10 @@ FIDELITIES: dict[str, dict[str, Any]] = {
                         what="K 250k, trained and evaluated at 5 humans, no curriculum"),
 }
 
+#: The fidelity of the Stage II default before the sweep (the one each other is compared with).
+DEFAULT_FIDELITY = "a2c_40k"
+
+
 def train_cpu_s(cfg, rates) -> float:
     """Estimated CPU seconds of one training of ``cfg`` on a candidate reward, from the plan's
     ``rates`` (:class:`evonav.report.plan_rates.Rates`: ``train_cpu_candidate`` where measured,
@@ -225,6 +229,36 @@ def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataF
     return pd.DataFrame(out, columns=["reward", "q", "SR", "CR", "failed_seeds", "cpu_s"])
 
 
+def rho_diff_ci(x, base, truth, *, n_resamples: int = 2000, seed: int = 0
+                ) -> tuple[float, float, float]:
+    """``rho(x, truth) - rho(base, truth)`` over the same rewards (Spearman), with a seeded
+    percentile bootstrap 95 % interval from resampling the rewards once for both (paired: a
+    reward that is hard for both fidelities moves both rhos together); NaN where undefined."""
+    from scipy.stats import rankdata
+
+    x, b, t = (np.asarray(v, float) for v in (x, base, truth))
+    n = t.size
+    if n < 3 or np.ptp(x) == 0 or np.ptp(b) == 0 or np.ptp(t) == 0:
+        return np.nan, np.nan, np.nan
+
+    def rho(a, y):
+        ra, ry = rankdata(a, axis=-1), rankdata(y, axis=-1)
+        ra = ra - ra.mean(axis=-1, keepdims=True)
+        ry = ry - ry.mean(axis=-1, keepdims=True)
+        den = np.sqrt((ra ** 2).sum(axis=-1) * (ry ** 2).sum(axis=-1))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (ra * ry).sum(axis=-1) / den
+
+    d = float(rho(x, t) - rho(b, t))
+    idx = np.random.default_rng(seed).integers(0, n, size=(int(n_resamples), n))
+    boot = rho(x[idx], t[idx]) - rho(b[idx], t[idx])
+    boot = boot[np.isfinite(boot)]
+    if not boot.size:
+        return d, np.nan, np.nan
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return d, float(lo), float(hi)
+
+
 def seed_noise(rows: pd.DataFrame, seeds) -> dict[str, float] | None:
     """The spread of q across training seeds at one recipe, from its stored per-seed rows (one
     per reward x seed): ``{"sd": pooled sd of q across seeds, "sd_eval": what independent
@@ -273,12 +307,18 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
             "truth_rewards": len(truth), "of": len(names), "truth_seed_rho": seed_rho,
             "truth_seed_noise": seed_noise(trows, tcfg.train_seeds)}
     out, scores = [], []
+    base_cfg = fidelity_cfg(params, FIDELITIES[DEFAULT_FIDELITY], scale=scale,
+                            episode_scale=episode_scale)
+    base = fidelity_rows(store, base_cfg, digests).set_index("reward")["q"].rename("q_base")
     for name, spec in FIDELITIES.items():
         cfg = fidelity_cfg(params, spec, scale=scale, episode_scale=episode_scale)
         f = fidelity_rows(store, cfg, digests).set_index("reward")
         j = f.join(truth[["q"]].rename(columns={"q": "q_truth"}), how="inner")
         rho, lo, hi = (rho_ci(j["q"], j["q_truth"], n_resamples=n_resamples, seed=seed)
                        if len(j) >= 3 else (np.nan, np.nan, np.nan))
+        jb = j.join(base, how="inner")
+        d = (rho_diff_ci(jb["q"], jb["q_base"], jb["q_truth"], n_resamples=n_resamples, seed=seed)
+             if name != DEFAULT_FIDELITY else (np.nan, np.nan, np.nan))
         cpu = float(f["cpu_s"].median()) if len(f) else np.nan  # robust to a process's warm-up
         fr = store.rows(recipe_key(cfg))
         noise = seed_noise(fr[fr["digest"].isin(set(digests.values()))], cfg.train_seeds)
@@ -286,7 +326,8 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
                     "seeds": len(cfg.train_seeds), "H": cfg.human_nums[0], "n": len(j),
                     "CPU-s per reward": round(cpu, 1) if np.isfinite(cpu) else np.nan,
                     "rho": rho, "lo": lo, "hi": hi,
-                    "seed_sd": round(noise["sd"], 3) if noise else np.nan})
+                    "seed_sd": round(noise["sd"], 3) if noise else np.nan,
+                    "d_rho": d[0], "d_lo": d[1], "d_hi": d[2]})
         if len(j) >= 3:
             scores.append(FidelityScore(name, cpu, rho, lo, hi, len(j)))
     # only fidelities measured on every reward that has a truth compete (an unfinished run
@@ -319,6 +360,9 @@ def cmd_table(args: argparse.Namespace) -> None:
     t = table.copy()
     t["rho [95% CI]"] = [f"{r:.2f} [{lo:.2f}, {hi:.2f}]" if np.isfinite(r) else "n/a"
                          for r, lo, hi in zip(t["rho"], t["lo"], t["hi"])]
+    vs = f"rho - rho({DEFAULT_FIDELITY}) [95% CI]"
+    t[vs] = [f"{r:+.2f} [{lo:+.2f}, {hi:+.2f}]" if np.isfinite(lo) else "n/a"
+             for r, lo, hi in zip(t["d_rho"], t["d_lo"], t["d_hi"])]
     sr = info["truth_seed_rho"]
     text = [f"# Fidelity sweep: Spearman of each fidelity's q with the ground truth", "",
             f"Ground truth: {info['truth']} (recipe {info['truth_recipe']}), seeds "
@@ -336,7 +380,9 @@ def cmd_table(args: argparse.Namespace) -> None:
                  else "Truth, first seed vs second: n/a."), "",
             _noise_line("Truth", info["truth_seed_noise"]), "",
             t[["fidelity", "what", "seeds", "H", "n", "CPU-s per reward", "rho [95% CI]",
-               "seed_sd", "recipe"]].to_markdown(index=False), "",
+               vs, "seed_sd", "recipe"]].to_markdown(index=False), "",
+            f"{vs}: the difference from the Stage II default's rho over the same rewards, with "
+            f"a paired bootstrap interval (the rewards resampled once for both).", "",
             "seed_sd: at a fidelity with several seeds, the sd of q across its seeds on the same "
             "episodes, pooled over rewards (what `keep_seed_sd` stands for).", "",
             f"**Choice** (cheapest with rho lower bound > 0 and rho >= 0.6): "

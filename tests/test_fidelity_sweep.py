@@ -289,3 +289,16 @@ def test_seed_noise_pools_the_spread_across_seeds():
     same = rows.assign(q=lambda d: d["digest"].map({"a": 0.4, "b": 0.1, "c": 0.9}))
     assert fs.seed_noise(same, (0, 1))["sd"] == 0.0
     assert fs.seed_noise(rows, (0,)) is None and fs.seed_noise(rows[rows.digest != "b"], (0, 1)) is None
+
+
+def test_rho_diff_is_paired_and_signed():
+    """A fidelity that orders like the truth against one that reverses it: +2, an interval
+    above 0; a fidelity against itself: 0 on every resample."""
+    truth = np.arange(10.0)
+    good, bad = truth * 2, -truth
+    d, lo, hi = fs.rho_diff_ci(good, bad, truth, n_resamples=300)
+    assert d == pytest.approx(2.0) and lo > 0
+    rng = np.random.default_rng(1)
+    noisy = truth + rng.normal(0, 3, 10)
+    assert fs.rho_diff_ci(noisy, noisy, truth, n_resamples=300) == (0.0, 0.0, 0.0)
+    assert all(np.isnan(fs.rho_diff_ci(truth[:2], truth[:2], truth[:2])))
