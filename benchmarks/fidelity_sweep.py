@@ -49,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from key_choice import rho_ci  # noqa: E402
+from key_choice import rho_ci, spearman_rows  # noqa: E402
 from reward_set import FIDELITY_SET, extended_set, set_digest  # noqa: E402
 
 from evonav.search.fidelity_choice import FidelityScore, choose_fidelity  # noqa: E402
@@ -213,10 +213,10 @@ def cmd_list(args: argparse.Namespace) -> None:
           "variants of one training are trained once).")
 
 
-def fidelity_rows(store: OutcomeStore, cfg, digests: dict[str, str]) -> pd.DataFrame:
-    """Per reward of ``digests`` ({name: digest}) with every seed of ``cfg`` stored: mean q over
-    those seeds and the CPU-s of them (training + evaluation)."""
-    rows = store.rows(recipe_key(cfg))
+def fidelity_rows(rows: pd.DataFrame, cfg, digests: dict[str, str]) -> pd.DataFrame:
+    """Per reward of ``digests`` ({name: digest}) with every seed of ``cfg`` in ``rows`` (the
+    stored rows of ``cfg``'s recipe): mean q over those seeds and the CPU-s of them (training +
+    evaluation)."""
     rows = rows[rows["seed"].isin(cfg.train_seeds)]
     out = []
     for name, d in digests.items():
@@ -234,24 +234,13 @@ def rho_diff_ci(x, base, truth, *, n_resamples: int = 2000, seed: int = 0
     """``rho(x, truth) - rho(base, truth)`` over the same rewards (Spearman), with a seeded
     percentile bootstrap 95 % interval from resampling the rewards once for both (paired: a
     reward that is hard for both fidelities moves both rhos together); NaN where undefined."""
-    from scipy.stats import rankdata
-
     x, b, t = (np.asarray(v, float) for v in (x, base, truth))
     n = t.size
     if n < 3 or np.ptp(x) == 0 or np.ptp(b) == 0 or np.ptp(t) == 0:
         return np.nan, np.nan, np.nan
-
-    def rho(a, y):
-        ra, ry = rankdata(a, axis=-1), rankdata(y, axis=-1)
-        ra = ra - ra.mean(axis=-1, keepdims=True)
-        ry = ry - ry.mean(axis=-1, keepdims=True)
-        den = np.sqrt((ra ** 2).sum(axis=-1) * (ry ** 2).sum(axis=-1))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return (ra * ry).sum(axis=-1) / den
-
-    d = float(rho(x, t) - rho(b, t))
+    d = float(spearman_rows(x, t) - spearman_rows(b, t))
     idx = np.random.default_rng(seed).integers(0, n, size=(int(n_resamples), n))
-    boot = rho(x[idx], t[idx]) - rho(b[idx], t[idx])
+    boot = spearman_rows(x[idx], t[idx]) - spearman_rows(b[idx], t[idx])
     boot = boot[np.isfinite(boot)]
     if not boot.size:
         return d, np.nan, np.nan
@@ -294,10 +283,18 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
     seed-to-seed rho."""
     ext = extended_set()
     digests = {n: _digest(ext[n]) for n in names}
+    wanted, read = set(digests.values()), {}
+
+    def stored(cfg) -> pd.DataFrame:  # each recipe's rows read once, those of ``names`` only
+        key = recipe_key(cfg)
+        if key not in read:
+            r = store.rows(key)
+            read[key] = r[r["digest"].isin(wanted)]
+        return read[key]
+
     tcfg = truth_cfg(params, tuple(truth_seeds), scale=scale, episode_scale=episode_scale)
-    truth = fidelity_rows(store, tcfg, digests).set_index("reward")
-    trows = store.rows(recipe_key(tcfg))
-    trows = trows[trows["digest"].isin(set(digests.values()))]
+    trows = stored(tcfg)
+    truth = fidelity_rows(trows, tcfg, digests).set_index("reward")
     by_seed = trows.pivot_table(index="digest", columns="seed", values="q").dropna()
     seed_rho = None
     if by_seed.shape[1] >= 2 and len(by_seed) >= 3:
@@ -309,10 +306,10 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
     out, scores = [], []
     base_cfg = fidelity_cfg(params, FIDELITIES[DEFAULT_FIDELITY], scale=scale,
                             episode_scale=episode_scale)
-    base = fidelity_rows(store, base_cfg, digests).set_index("reward")["q"].rename("q_base")
+    base = fidelity_rows(stored(base_cfg), base_cfg, digests).set_index("reward")["q"].rename("q_base")
     for name, spec in FIDELITIES.items():
         cfg = fidelity_cfg(params, spec, scale=scale, episode_scale=episode_scale)
-        f = fidelity_rows(store, cfg, digests).set_index("reward")
+        f = fidelity_rows(stored(cfg), cfg, digests).set_index("reward")
         j = f.join(truth[["q"]].rename(columns={"q": "q_truth"}), how="inner")
         rho, lo, hi = (rho_ci(j["q"], j["q_truth"], n_resamples=n_resamples, seed=seed)
                        if len(j) >= 3 else (np.nan, np.nan, np.nan))
@@ -320,8 +317,7 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
         d = (rho_diff_ci(jb["q"], jb["q_base"], jb["q_truth"], n_resamples=n_resamples, seed=seed)
              if name != DEFAULT_FIDELITY else (np.nan, np.nan, np.nan))
         cpu = float(f["cpu_s"].median()) if len(f) else np.nan  # robust to a process's warm-up
-        fr = store.rows(recipe_key(cfg))
-        noise = seed_noise(fr[fr["digest"].isin(set(digests.values()))], cfg.train_seeds)
+        noise = seed_noise(stored(cfg), cfg.train_seeds)
         out.append({"fidelity": name, "what": spec["what"], "recipe": recipe_key(cfg),
                     "seeds": len(cfg.train_seeds), "H": cfg.human_nums[0], "n": len(j),
                     "CPU-s per reward": round(cpu, 1) if np.isfinite(cpu) else np.nan,

@@ -31,6 +31,20 @@ import pandas as pd
 SAFETY_PAIRS = (("seed+safety_exp", "seed"), ("full_safe", "full_unsafe"))
 
 
+def spearman_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Spearman rho of each row of ``x`` with the same row of ``y`` (shape ``(..., n)`` ->
+    ``(...)``): the Pearson correlation of ``scipy.stats.rankdata`` average ranks; NaN for a row
+    with a constant side."""
+    from scipy.stats import rankdata
+
+    rx, ry = rankdata(x, axis=-1), rankdata(y, axis=-1)
+    rx = rx - rx.mean(axis=-1, keepdims=True)
+    ry = ry - ry.mean(axis=-1, keepdims=True)
+    den = np.sqrt((rx ** 2).sum(axis=-1) * (ry ** 2).sum(axis=-1))
+    num = (rx * ry).sum(axis=-1)
+    return np.divide(num, den, out=np.full(np.shape(num), np.nan), where=den > 0)
+
+
 def rho_ci(x, y, *, n_resamples: int = 2000, seed: int = 0) -> tuple[float, float, float]:
     """Spearman rho of paired samples with its seeded percentile bootstrap 95 % interval over the
     pairs; NaN where undefined (n < 2, a constant sample; no interval for n < 3).
@@ -39,7 +53,7 @@ def rho_ci(x, y, *, n_resamples: int = 2000, seed: int = 0) -> tuple[float, floa
     (numpy ``default_rng(seed).integers`` draws, resamples with a constant column dropped),
     vectorised over resamples: Spearman = Pearson correlation of ``scipy.stats.rankdata``
     average ranks."""
-    from scipy.stats import rankdata, spearmanr
+    from scipy.stats import spearmanr
 
     x, y = np.asarray(x, float), np.asarray(y, float)
     n = x.size
@@ -49,12 +63,8 @@ def rho_ci(x, y, *, n_resamples: int = 2000, seed: int = 0) -> tuple[float, floa
     if n < 3:
         return rho, np.nan, np.nan
     idx = np.random.default_rng(seed).integers(0, n, size=(int(n_resamples), n))
-    rx, ry = rankdata(x[idx], axis=1), rankdata(y[idx], axis=1)
-    rx -= rx.mean(axis=1, keepdims=True)
-    ry -= ry.mean(axis=1, keepdims=True)
-    den = np.sqrt((rx ** 2).sum(axis=1) * (ry ** 2).sum(axis=1))
-    ok = den > 0
-    boot = (rx * ry).sum(axis=1)[ok] / den[ok]
+    boot = spearman_rows(x[idx], y[idx])
+    boot = boot[np.isfinite(boot)]
     if not boot.size:
         return rho, np.nan, np.nan
     lo, hi = np.percentile(boot, [2.5, 97.5])
