@@ -144,6 +144,7 @@ stages:
         - stage2.rounds
         - stage2.train_steps
         - stage2.train_seeds
+        - stage2.algo
         - llm
       outs:
         - out/stage3/${item}:
@@ -248,6 +249,7 @@ stages:
         - stage2.rounds
         - stage2.train_steps
         - stage2.train_seeds
+        - stage2.algo
         - llm
       outs:
         - out/eureka/${item}:
@@ -285,6 +287,7 @@ stages:
         - stage2.rounds
         - stage2.train_steps
         - stage2.train_seeds
+        - stage2.algo
         - llm
       outs:
         - out/card/${item}:
@@ -459,6 +462,7 @@ stages:
         - stage2.algo
         - stage2.policy
         - stage2.human_num
+        - stage2.crowd
         - stage2.horizon_steps
         - stage2.outcome_horizon
         - stage2.timeout_s
@@ -576,6 +580,7 @@ stages:
         - stage2.rounds
         - stage2.train_steps
         - stage2.train_seeds
+        - stage2.algo
         - llm
       outs:
         - out/card_trainall/${item}:

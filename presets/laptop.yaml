@@ -28,7 +28,7 @@ collect:                  # the Stage I dataset: M scenarios x N_traj trajectori
 
 search:                   # one search budget for the reward-design methods (evonav.search.budget; docs/fidelity.md "Equal search compute")
   budget: equal           # equal: EvoNav (Stage II + III), Eureka and CARD each train <= budget_env_steps, within one training of it (Eureka's and CARD's counts derived from it) | published: eureka/card keep their iterations x samples below (labelled in the cost table)
-  budget_env_steps: 9283584   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 8 x 4 x 1 x 40,000 + Stage III 2 x 2 x 1 x 2,000,896 (K3 in whole PPO rollouts of 2,048) (null = that schedule); gives Eureka 4 samples (2 + 2), CARD 4 iterations
+  budget_env_steps: 12017664   # env-steps of training (each training's K in whole rollouts) = EvoNav's own schedule at this preset: Stage II 8 x 1 x 1 x 501,760 + Stage III 2 x 2 x 1 x 2,000,896 (K in whole PPO rollouts of 2,048) (null = that schedule); gives Eureka 6 samples (2 + 2 + 2), CARD 6 iterations
 
 sandbox:                  # OS confinement of every process that runs LLM-written reward code (docs/security.md)
   require: auto           # auto: use the layers this system offers, record which in run.json | strict: refuse without all
@@ -53,17 +53,18 @@ stage1:                   # evolution via analytical rules
     progress_bin: 0.0
     constant_reward_score: 0.0
 
-stage2:                   # lightweight proxy rollouts (A2C proxy)
+stage2:                   # proxy rollouts: the Stage III recipe at a quarter of its budget (issue 27: the fidelity chosen by measurement, benchmarks/results/fidelity_sweep/table.md)
   input: out/stage1/{setting}/population.json
   population: 8           # the top candidates of Stage I that enter (null = all N)
-  rounds: 4               # G2
-  train_steps: 40000    # K2 env-steps per training
-  algo: a2c_proxy
-  policy: proxy_a2c
-  human_num: 5            # crowd size for training and evaluation (null = eval.human_num)
+  rounds: 1               # G2 (laptop: 1 = Stage II selects the finalists at the measured fidelity, no edit rounds; each round costs every method 4.0M env-steps under the equal budget; rounds 4 = budget 24,059,904, docs/fidelity.md "Fidelity sweep")
+  train_steps: 500000    # K2 env-steps per training (fidelity ppo_500k: Spearman with the 2M Stage III outcome 0.70 [0.29, 0.92] over 16 rewards; the A2C proxy at 40k: 0.40 [-0.08, 0.75])
+  algo: ppo_crowd_e1      # the Stage III recipe (the A2C proxy, a2c_proxy / proxy_a2c at H 5, predicted weakly at every K, E, seed count and horizon measured)
+  policy: crowdnav_laptop_w64
+  human_num: 20           # crowd size of the evaluation (and of training without a crowd schedule; null = eval.human_num)
+  crowd: "0:5;20%:10;40%:20"   # training crowd curriculum, as stage3's (percentages of K2: 20 humans from 200k of 500k)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
-  horizon_steps: 100      # T_short: the evaluation horizon of Stage II (PL, ITR and SD are measured over the first T_short steps, as always)
+  horizon_steps: null     # null = full-length episodes (Stage III's evaluation); a number = T_short: the evaluation horizon of Stage II (PL, ITR and SD are measured over the first T_short steps, as always)
   outcome_horizon: full   # full: an episode still running at T_short is played on to the full episode length for its outcome, so SR CR TR NT and the selection score count real timeouts (one full-length evaluation; docs/fidelity.md "Stage II's T_short") | short: it counts as a timeout at T_short (the evaluation before)
   workers: 2             # parallel trainings (process backend)
   backend: process        # process | ray (in the lock; cluster: ray_address, docs/ray.md)
@@ -71,10 +72,10 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   device: cpu             # torch device of trainings and evaluation: cpu | cuda | auto (README: GPU)
   flat_obs: false         # train on one flat float32 observation vector (speed only: same network, same weights; docs/fidelity.md)
   bf16: false             # bf16 autocast of the attention extractor in training (changes the numbers: in run keys when true; evaluation stays float32; docs/fidelity.md)
-  timeout_s: 900
+  timeout_s: 1800
   keep_rule: paired_se    # which version a lineage keeps after an edit (evonav.search.keep; docs/search_quality.md): paired_se = the edit only when its SR-CR gain over its parent, paired over the same episodes and training seeds, exceeds keep_z standard errors (else the parent; edits not kept are not ranked) | revert_z = the rule before (revert to the best when the latest is worse by > revert_z se; every version ranked)
   keep_z: 2.0             # paired_se margin in standard errors, one-sided (2: ~2.3 %; 1.645: 5 %)
-  keep_seed_sd: 0.10      # sd of q = SR-CR across training seeds at this fidelity: the training noise, added to the paired se (laptop proxy_consistency q_std less its evaluation noise, both stages: 0.10)
+  keep_seed_sd: 0.09      # sd of q = SR-CR across training seeds at this fidelity: the training noise, added to the paired se (fidelity sweep: 0.086 at the Stage III recipe at 250k, 0.081 at 2M, same episodes; used when rounds > 1)
   revert_z: 1.0           # keep_rule revert_z: a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 
 stage3:                   # full refinement (CrowdNav++-class attention policy, PPO)
@@ -98,7 +99,7 @@ stage3:                   # full refinement (CrowdNav++-class attention policy, 
   timeout_s: 3600
   keep_rule: paired_se    # which version a lineage keeps after an edit (evonav.search.keep; docs/search_quality.md): paired_se = the edit only when its SR-CR gain over its parent, paired over the same episodes and training seeds, exceeds keep_z standard errors (else the parent; edits not kept are not ranked) | revert_z = the rule before (revert to the best when the latest is worse by > revert_z se; every version ranked)
   keep_z: 2.0             # paired_se margin in standard errors, one-sided (2: ~2.3 %; 1.645: 5 %)
-  keep_seed_sd: 0.10      # sd of q = SR-CR across training seeds at this fidelity: the training noise, added to the paired se (laptop proxy_consistency q_std less its evaluation noise, both stages: 0.10, measured with the 5-human Stage III recipe before issue 25)
+  keep_seed_sd: 0.08      # sd of q = SR-CR across training seeds at this fidelity: the training noise, added to the paired se (fidelity sweep: 0.081 at this recipe, seeds 0 and 1 on the same 100 episodes, 16 rewards)
   revert_z: 1.0           # keep_rule revert_z: a lineage reverts to its best version when the latest is worse by > revert_z standard errors of SR-CR
 
 final_eval:               # final-evaluation protocol (evonav.rl.protocol): the learned rows of the main table
@@ -161,7 +162,7 @@ ablation:                 # the paper's Table 2 (stage ablation): R1[0], R2[0], 
 proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candidates re-measured UNREFINED at Stage II and Stage III fidelity (stage recipes)
   finalists: 8            # top candidates of R1 (Stage I ranking)
   select: top             # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top)
-  stage2: {train_steps: 40000, eval_episodes: 50, train_seeds: [0, 1]}   # laptop default = stage2's own K2 and E2 (algo/policy/human_num/horizon: stage2's)
+  stage2: {train_steps: 500000, eval_episodes: 50, train_seeds: [0, 1]}   # laptop default = stage2's own K2 and E2 (algo/policy/human_num/crowd/horizon: stage2's)
   stage3: {train_steps: 2000000, eval_episodes: 100, train_seeds: [0, 1]}   # laptop default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
   top_k: 3                # top-k preservation for k = 1..top_k
   bootstrap: 2000         # seeded paired resamples of candidates for the 95 % interval of each rho

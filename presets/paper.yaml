@@ -61,6 +61,7 @@ stage2:                   # lightweight proxy rollouts (A2C proxy)
   algo: a2c_proxy
   policy: proxy_a2c
   human_num: null            # crowd size for training and evaluation (null = eval.human_num)
+  crowd: null             # training crowd curriculum (null = every env at human_num; laptop: stage3's, with the Stage III recipe)
   train_seeds: [0]
   eval_episodes: 50       # E2 (stage2 seed manifest)
   horizon_steps: 100      # T_short: the evaluation horizon of Stage II (PL, ITR and SD are measured over the first T_short steps, as always)

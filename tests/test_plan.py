@@ -114,7 +114,8 @@ def test_plan_counts_follow_the_params():
     q["search"] = {"budget": "published", "budget_env_steps": None}
     got = _by(build_plan(q))
     assert got["stage2"].trainings == base["stage2"].trainings  # 2 x rounds, 1/2 x settings
-    assert got["stage2"].llm_calls == (8 * 7 + 1)  # refinements of 8 x (8 - 1) rounds + the ranking
+    n2, g2 = q["stage2"]["population"], q["stage2"]["rounds"]
+    assert got["stage2"].llm_calls == n2 * (g2 - 1) + 1  # refinements of N2 x (G2 - 1) rounds + the ranking
     assert got["final_evonav"].trainings == 6 and got["final_evonav"].runs == 1
     assert got["final_evonav"].eval_episodes == 6 * 50 * len(p["final_eval"]["human_nums"])
     e = q["eureka"]

@@ -24,10 +24,13 @@ def _with(p: dict, **search) -> dict:
 @pytest.fixture(scope="module")
 def laptop() -> dict:
     """The laptop preset with the Stage III recipe the committed laptop results were made with
-    (issue 26: K3 800,000 of ``ppo_laptop`` at 5 humans; budget 4,483,072): the arithmetic
-    below is pinned on it, independent of today's preset recipe (tested separately below)."""
+    (issue 26: K3 800,000 of ``ppo_laptop`` at 5 humans; budget 4,483,072), and the Stage II
+    schedule of then (the A2C proxy, 8 x 4 x 40,000): the arithmetic below is pinned on it,
+    independent of today's preset recipe (tested separately below)."""
     p = load_preset("laptop")
     p["stage3"].update(train_steps=800_000, algo="ppo_laptop", human_num=5, crowd=None)
+    p["stage2"].update(train_steps=40_000, algo="a2c_proxy", policy="proxy_a2c", human_num=5,
+                       crowd=None, rounds=4, horizon_steps=100)
     p["search"]["budget_env_steps"] = 4_483_072
     return p
 
@@ -62,7 +65,7 @@ def test_per_training_recipe_is_stage3s_times_its_seeds(laptop):
 
 
 @pytest.mark.parametrize("name, eureka_loop, card_its, budget", [
-    ("laptop", (2, 2, 2), 4, 9_283_584),   # Stage II 8 x 4 x 40,000 + Stage III 2 x 2 x 2,000,896
+    ("laptop", (3, 2, 2), 6, 12_017_664),  # Stage II 8 x 1 x 501,760 + Stage III 2 x 2 x 2,000,896
     ("smoke", (2, 2, 2), 4, 26_176),       # Stage II 2 x 2 x 400 + Stage III 2 x 2 x 6,144
     ("paper", (2, 16, 9), 25, 760_983_040),  # 8 x 16 x 320,000 + 8 x 3 x 3 x 10,000,320
     ("workstation", (3, 4, 4), 12, 77_127_680),  # 8 x 8 x 80,000 + 4 x 3 x 2 x 3,000,320
