@@ -453,11 +453,20 @@ stages:
         - out/stage2/${item}/history.csv
         - out/stage2/${item}/population.json
         - out/stage3/${item}/history.csv
+        - evonav/data
+        - data/trajectories/${item}
+        - benchmarks/results/fidelity_sweep/outcomes
       params:
         - preset
         - seed
         - sim
         - eval
+        - sandbox
+        - stage1.dataset
+        - stage1.scenarios
+        - stage1.workers
+        - stage1.budget_s
+        - stage1.rules
         - stage2.input
         - stage2.algo
         - stage2.policy

@@ -15,7 +15,7 @@ slows every row alike):
   plain fn      the candidate's function with no guard, on views (what the code itself costs)
 
 ``extra`` is a row minus ``builtin``: the per-env-step cost of a candidate reward. The candidate
-rewards come from ``benchmarks/reward_set.py`` (their own numpy code differs in cost). Nothing is
+rewards come from ``evonav/search/reward_set.py`` (their own numpy code differs in cost). Nothing is
 asserted.
 
 ``--train REWARD --train-steps N`` instead trains one policy with the laptop Stage III recipe
@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reward_set import extended_set  # noqa: E402
+from evonav.search.reward_set import extended_set  # noqa: E402
 
 from evonav.rewards.builtin import compile_trusted  # noqa: E402
 from evonav.rewards.loader import load_candidate  # noqa: E402

@@ -1,5 +1,5 @@
 """Which cheap fidelity predicts full training? Train the fidelity set (16 rewards,
-``benchmarks/reward_set.py``) at a grid of cheap fidelities and at the ground truth, and report
+``evonav/search/reward_set.py``) at a grid of cheap fidelities and at the ground truth, and report
 per fidelity its measured cost and its Spearman rho with the truth (issue 27, item 1).
 
     .venv/bin/python benchmarks/fidelity_sweep.py list
@@ -50,7 +50,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from key_choice import rho_ci, spearman_rows  # noqa: E402
-from reward_set import FIDELITY_SET, extended_set, set_digest  # noqa: E402
+from evonav.search.reward_set import FIDELITY_SET, extended_set, set_digest  # noqa: E402
 
 from evonav.search.fidelity_choice import FidelityScore, choose_fidelity  # noqa: E402
 from evonav.search.outcome_store import (OutcomeStore, describe_recipe,  # noqa: E402
@@ -110,12 +110,22 @@ def load_params(args: argparse.Namespace) -> dict[str, Any]:
     return p
 
 
+#: The A2C proxy, Stage II's laptop recipe when the sweep was measured: the fidelities on base
+#: "stage2" keep it whatever the preset's Stage II is now (since issue 27 the laptop Stage II is
+#: the sweep's choice, ppo_500k), so their recipe keys, and the stored rows, stay theirs.
+A2C_PROXY = {"algo": "a2c_proxy", "policy": "proxy_a2c", "human_num": 5, "crowd": None,
+             "horizon_steps": 100, "outcome_horizon": "full"}
+
+
 def fidelity_cfg(params: dict[str, Any], spec: dict[str, Any], *, workers: int | None = None,
                  scale: float = 1.0, episode_scale: float = 1.0):
     """The RefineConfig of one fidelity (:data:`FIDELITIES` entry) of ``params``; ``scale`` /
-    ``episode_scale`` multiply its K env-steps / E episodes (proof runs; rounded, at least 1)."""
+    ``episode_scale`` multiply its K env-steps / E episodes (proof runs; rounded, at least 1).
+    Base "stage2" is the A2C proxy (:data:`A2C_PROXY`), base "stage3" the preset's Stage III."""
     from evonav.search.fidelity import fidelity_config
 
+    if spec["base"] == "stage2":
+        params = {**params, "stage2": {**params["stage2"], **A2C_PROXY}}
     cfg = fidelity_config(params, spec["base"], train_steps=max(1, round(spec["steps"] * scale)),
                           train_seeds=spec["seeds"],
                           eval_episodes=max(1, round(spec["episodes"] * episode_scale)),

@@ -1,5 +1,5 @@
 """Choose Stage I's rules key by what it predicts: Score1 of a fixed, diverse reward set
-(``benchmarks/reward_set.py``) under each candidate key, against the outcome of actually training
+(``evonav/search/reward_set.py``) under each candidate key, against the outcome of actually training
 each reward (Stage II and/or Stage III recipe of a preset, several training seeds).
 
     .venv/bin/python benchmarks/rules_key.py score  [--dataset data/trajectories] [--setting random]
@@ -41,7 +41,7 @@ import pandas as pd
 from scipy.stats import spearmanr
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reward_set import extended_set, reward_set, split_halves  # noqa: E402
+from evonav.search.reward_set import extended_set, reward_set, split_halves  # noqa: E402
 
 from evonav.search.score1 import LITERAL_KEY, OUTCOME_KEY, RulesConfig, Score1  # noqa: E402
 

@@ -160,14 +160,16 @@ ablation:                 # the paper's Table 2 (stage ablation): R1[0], R2[0], 
   paper_values: evonav/report/paper_ablation.csv
 
 proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candidates re-measured UNREFINED at Stage II and Stage III fidelity (stage recipes)
-  finalists: 8            # top candidates of R1 (Stage I ranking)
-  select: top             # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top)
+  finalists: 8            # top candidates of R1 (select: top / spread; a fixed set measures all of its rewards)
+  select: fidelity_set    # top = the first `finalists` of R1 (the spec) | spread = evenly spaced ranks of R1 (Score1 saturates at the top) | fidelity_set / extended_set = the 16 / 32 fixed rewards of evonav.search.reward_set, spread over Score1 and behaviour, scored by Stage I's Score1 here (issue 27)
   stage2: {train_steps: 500000, eval_episodes: 50, train_seeds: [0, 1]}   # laptop default = stage2's own K2 and E2 (algo/policy/human_num/crowd/horizon: stage2's)
   stage3: {train_steps: 2000000, eval_episodes: 100, train_seeds: [0, 1]}   # laptop default = stage3's own K3 and E3 (algo/policy/human_num: stage3's); heavy: finalists x 2 seeds x K3
   top_k: 3                # top-k preservation for k = 1..top_k
   bootstrap: 2000         # seeded paired resamples of candidates for the 95 % interval of each rho
   workers: 2              # parallel trainings
   cache_dir: runs/proxy_consistency   # trainings + evaluations (outside DVC outs: analysis params do not retrain)
+  store: runs/proxy_consistency/outcomes   # outcome store of every training (evonav.search.outcome_store): a reward code x recipe x seed measured before is read, not retrained (null = per-stage folders, no sharing)
+  reuse: [benchmarks/results/fidelity_sweep/outcomes]   # read-only stores consulted too: the fidelity sweep's committed ground truth (its Stage III recipe = this stage's stage3 fidelity, w/ random)
 behaviour:                # trajectories of trained and classical policies on the same held-out test scenarios (stage behaviour)
   setting: null           # null = the first of settings
   human_num: null         # H of the scan and the drawings (null = table_main.human_num)

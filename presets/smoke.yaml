@@ -168,6 +168,8 @@ proxy_consistency:        # the proxy-consistency hypothesis: the top R1 candida
   bootstrap: 500         # seeded paired resamples of candidates for the 95 % interval of each rho
   workers: 2              # parallel trainings
   cache_dir: runs/proxy_consistency   # trainings + evaluations (outside DVC outs: analysis params do not retrain)
+  store: null             # outcome store of every training (evonav.search.outcome_store; null = per-stage folders under cache_dir, no sharing)
+  reuse: []               # read-only outcome stores consulted too (with store set)
 behaviour:                # trajectories of trained and classical policies on the same held-out test scenarios (stage behaviour)
   setting: null           # null = the first of settings
   human_num: null         # H of the scan and the drawings (null = table_main.human_num)

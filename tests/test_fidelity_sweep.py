@@ -17,7 +17,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import fidelity_sweep as fs  # noqa: E402
-import reward_set as rset  # noqa: E402
+import evonav.search.reward_set as rset  # noqa: E402
 
 from evonav.search.fidelity_choice import FidelityScore, choose_fidelity, qualifies  # noqa: E402
 from evonav.search.outcome_store import (OutcomeStore, measure_per_seed, recipe_key,  # noqa: E402
@@ -302,3 +302,24 @@ def test_rho_diff_is_paired_and_signed():
     noisy = truth + rng.normal(0, 3, 10)
     assert fs.rho_diff_ci(noisy, noisy, truth, n_resamples=300) == (0.0, 0.0, 0.0)
     assert all(np.isnan(fs.rho_diff_ci(truth[:2], truth[:2], truth[:2])))
+
+
+def test_committed_rows_stay_addressable_under_todays_preset():
+    """The recipe keys of the committed outcome rows (benchmarks/results/fidelity_sweep/outcomes)
+    follow from today's laptop preset: the A2C fidelities keep the A2C proxy although Stage II's
+    default is now the Stage III recipe at 500k, and Stage II's new default *is* ppo_500k's
+    training (same train key; evaluated on its own manifest)."""
+    from evonav.search.stage2 import config_from_params
+    from evonav.stages._common import with_setting
+
+    params = fs.load_params(argparse.Namespace(preset="laptop", setting="random"))
+    got = {n: recipe_key(fs.fidelity_cfg(params, fs.FIDELITIES[n]))
+           for n in ("a2c_40k", "a2c_40k_h20", "ppo_500k", "ppo_250k_h5")}
+    assert got == {"a2c_40k": "54c444d8769d", "a2c_40k_h20": "ecfbc03fa13d",
+                   "ppo_500k": "097091ea9e22", "ppo_250k_h5": "93774331a754"}
+    assert recipe_key(fs.truth_cfg(params)) == "1710b1b70b18"
+    store = fs.RESULTS / "outcomes"
+    for key in (*got.values(), "1710b1b70b18"):
+        assert (store / key / "recipe.json").is_file(), key
+    s2 = config_from_params(with_setting(params, "random"))
+    assert train_key(s2) == train_key(fs.fidelity_cfg(params, fs.FIDELITIES["ppo_500k"]))

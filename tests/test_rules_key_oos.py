@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import key_choice as kc  # noqa: E402
-import reward_set as rset  # noqa: E402
+import evonav.search.reward_set as rset  # noqa: E402
 
 NR = 500  # bootstrap resamples: enough for the intervals these scripted numbers need
 

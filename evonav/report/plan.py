@@ -166,7 +166,16 @@ def _proxy(a: Acc, params: Mapping[str, Any]) -> None:
     from evonav.search.fidelity import fidelity_config
 
     pc = params["proxy_consistency"]
-    n = min(int(pc["finalists"]), int(params["stage1"]["population"]))
+    how = str(pc.get("select", "top"))
+    if how in ("fidelity_set", "extended_set"):
+        from evonav.search import reward_set
+
+        n = len(reward_set.FIDELITY_SET) if how == "fidelity_set" else len(reward_set.extended_set())
+    else:
+        n = min(int(pc["finalists"]), int(params["stage1"]["population"]))
+    if pc.get("store"):
+        a.p.notes.append("proxy_consistency: trainings already in its outcome store or a reuse "
+                         "store are read, not trained (an upper bound here)")
     for stage in ("stage2", "stage3"):
         b = pc[stage]
         cfg = fidelity_config(params, stage, train_steps=int(b["train_steps"]),

@@ -13,6 +13,7 @@ protocol's worst metric tuple (:func:`evonav.rl.evaluate.failed_metrics`, q = -1
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -111,4 +112,72 @@ def measure(cfg: RefineConfig, pop: Sequence[Individual], folder: str | Path, *,
     return pd.DataFrame(rows), pd.DataFrame(costs)
 
 
-__all__ = ["fidelity_config", "measure", "per_seed_q"]
+def measure_stored(cfg: RefineConfig, pop: Sequence[Individual], store: Any,
+                   runs_root: str | Path, *, reuse: Sequence[Any] = (),
+                   train: Callable | None = None, evaluate: Callable | None = None,
+                   log: Callable[[str], None] = lambda m: None
+                   ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """:func:`measure` through the outcome store (:mod:`evonav.search.outcome_store`): a
+    (reward code, recipe, training seed) already in ``store`` or in one of the read-only
+    ``reuse`` stores is read, not trained again (whatever the reward was called there); the
+    rest is trained and evaluated by :func:`~evonav.search.outcome_store.measure_per_seed` and
+    written to ``store``. Same tables as :func:`measure`; a candidate's metrics are the means of
+    its seeds' stored SR, CR, TR, NT (other metric columns are NaN: the store keeps these), q the
+    mean of its seeds' q; ``costs`` has one row per (candidate, seed) with the stored training
+    cost and ``reused`` = the row was measured before this call (its cost was paid then)."""
+    from evonav.search.outcome_store import measure_per_seed, recipe_key
+
+    rkey = recipe_key(cfg)
+    stores = (store, *reuse)
+
+    def where(digest: str, seed: int):
+        return next((st for st in stores if st.has(rkey, digest, seed)), None)
+
+    before = {(i.digest, int(s)) for i in pop for s in cfg.train_seeds if where(i.digest, s)}
+    log(f"{cfg.stage} fidelity (recipe {rkey}): {len(pop)} candidates x "
+        f"{len(cfg.train_seeds)} seeds, K={cfg.train_steps}, E={cfg.eval_episodes}; "
+        f"{len(before)} of {len(pop) * len(cfg.train_seeds)} trainings already stored")
+    todo = {i.id: i.source for i in pop
+            if any((i.digest, int(s)) not in before for s in cfg.train_seeds)}
+    if todo:
+        measure_per_seed(cfg, todo, store, runs_root, fidelity=cfg.stage, train=train,
+                         evaluate=evaluate, reuse=reuse, log=log)
+    h = int(cfg.human_nums[0])
+    rows, costs = [], []
+    for ind in pop:
+        per = []
+        for s in cfg.train_seeds:
+            st = where(ind.digest, s)
+            if st is None:  # an infrastructure failure: not stored, trained again next time
+                continue
+            row = json.loads(st.path(rkey, ind.digest, s).read_text())
+            per.append(row)
+            costs.append({"fidelity": cfg.stage, "candidate": ind.id, "seed": int(s),
+                          "env_steps": int(row["env_steps"]), "wall_s": float(row["train_wall_s"]),
+                          "cpu_s": float(row["train_cpu_s"]), "gpu_s": 0.0,
+                          "ok": bool(row["ok"]), "reused": (ind.digest, int(s)) in before,
+                          "store": str(st.root)})
+        ok = [r for r in per if r["ok"]]
+        mean = {m: float(np.mean([float(r[m]) for r in per])) if per else math.nan
+                for m in ("SR", "CR", "TR", "NT", "q")}
+        qv = np.array([float(r["q"]) for r in per], float)
+        failure = None if ok else (per[0]["failure"] if per else "no stored training")
+        rows.append({"fidelity": cfg.stage, "candidate": ind.id, "digest": ind.digest,
+                     "score1": ind.score, **{m: mean.get(m, math.nan) for m in METRIC_KEYS},
+                     "q": mean["q"] if per else -1.0,
+                     "q_std": float(qv.std(ddof=1)) if qv.size > 1 else math.nan,
+                     "q_seeds": ";".join(f"{int(r['seed'])}:{float(r['q']):.4f}" for r in per),
+                     "seeds_ok": len(ok), "seeds": ",".join(str(s) for s in cfg.train_seeds),
+                     "train_steps": cfg.train_steps, "H": h,
+                     "manifest": f"{cfg.stage}[0:{cfg.eval_episodes}]"
+                                 + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else "")
+                                 + (", outcomes at full length" if cfg.full_outcomes else ""),
+                     "ok": bool(ok), "failure": failure,
+                     "folder": ";".join(sorted({c["store"] for c in costs
+                                                if c["candidate"] == ind.id}))
+                               + f" ({rkey}/{ind.digest}-s*.json)"})
+        log(f"  {cfg.stage} {ind.id}: q={rows[-1]['q']:.3f} ({len(ok)}/{len(per)} trainings ok)")
+    return pd.DataFrame(rows), pd.DataFrame(costs)
+
+
+__all__ = ["fidelity_config", "measure", "measure_stored", "per_seed_q"]

@@ -170,9 +170,11 @@ def _cpu_self() -> float:
 def measure_per_seed(cfg: RefineConfig, rewards: Mapping[str, str], store: OutcomeStore,
                      runs_root: str | os.PathLike, *, fidelity: str = "",
                      train: Callable | None = None, evaluate: Callable | None = None,
+                     reuse: Sequence[OutcomeStore] = (),
                      log: Callable[[str], None] = lambda m: None) -> list[dict[str, Any]]:
     """Train and evaluate every ``{name: source}`` of ``rewards`` at ``cfg`` for each of
     ``cfg.train_seeds`` the store lacks, one reward at a time; store and return the new rows.
+    ``reuse``: read-only stores whose rows count as present too (nothing is written to them).
 
     Trainings go to ``runs_root/<train key>/<id>/seed<k>`` with checkpoints beside them (a
     recipe that differs only in its evaluation reuses them), evaluations to
@@ -193,7 +195,8 @@ def measure_per_seed(cfg: RefineConfig, rewards: Mapping[str, str], store: Outco
     for name, source in rewards.items():
         ind = Individual(id=_slug(name), generation=0, source=source, func_name="compute_reward",
                          operation="initial")
-        todo = tuple(s for s in cfg.train_seeds if not store.has(rkey, ind.digest, s))
+        todo = tuple(s for s in cfg.train_seeds
+                     if not any(st.has(rkey, ind.digest, s) for st in (store, *reuse)))
         if not todo:
             continue
         sub = dataclasses.replace(cfg, train_seeds=todo)

@@ -15,6 +15,14 @@ the search's proxies, it is not a table row (those use the held-out ``test`` man
 Stage I candidate it started from, and each Stage III lineage's best q against the Stage II q of
 the R2 candidate it started from (``out/stage2/<s>/``, ``out/stage3/<s>/``).
 
+*Fixed sets* (``select: fidelity_set | extended_set``): instead of R1, the 16 / 32 rewards of
+:mod:`evonav.search.reward_set` (spread over Score1 and behaviour, from the seed's band down to
+random genomes), scored here by Stage I's Score1 (its dataset, scenarios, rules and sandbox) and
+measured at both fidelities the same way. With ``proxy_consistency.store`` set, every training
+goes through the outcome store (:func:`evonav.search.fidelity.measure_stored`): rows already in
+it, or in a read-only ``reuse`` store (the fidelity sweep's committed ground truth), are read
+instead of trained again.
+
 Outcome at Stages II/III: ``q = SR - CR`` (fractions) at the stage's training crowd size -- the
 scalar the refinement's lineages compare (the stage's own ranking R2/R3 is the proposer's, which
 gives no score to correlate). Statistics: :mod:`evonav.report.proxy`. Trainings are cached in
@@ -60,6 +68,42 @@ def select_finalists(r1: list, n: int, how: str = "top") -> list:
     raise ValueError(f"proxy_consistency.select must be 'top' or 'spread', got {how!r}")
 
 
+#: ``select`` values that measure a fixed reward set instead of R1.
+FIXED_SETS = ("fidelity_set", "extended_set")
+
+
+def fixed_set_candidates(params: dict[str, Any], which: str, log: Any = lambda *a: None) -> list:
+    """The rewards of a fixed set (:mod:`evonav.search.reward_set`) as Individuals scored by
+    Stage I's Score1 in ``params['setting']`` (stage1's dataset, scenarios, rules, sandbox),
+    best first (a reward that fails in the sandbox keeps no score and goes last)."""
+    from evonav.data.dataset import TrajectoryDataset
+    from evonav.rewards.sandbox import SandboxLimits, SandboxPool
+    from evonav.search import reward_set
+    from evonav.search.evaluate1 import DatasetEvaluator
+    from evonav.search.population import Individual
+    from evonav.search.score1 import RulesConfig
+
+    if which not in FIXED_SETS:
+        raise ValueError(f"fixed set must be one of {FIXED_SETS}, got {which!r}")
+    rewards = reward_set.fidelity_set() if which == "fidelity_set" else reward_set.extended_set()
+    s1 = params["stage1"]
+    setting = params["setting"]
+    ds = TrajectoryDataset.load(Path(s1.get("dataset", "data/trajectories/{setting}")
+                                     .format(setting=setting)), setting)
+    if s1.get("scenarios"):
+        ds = ds.subset(int(s1["scenarios"]))
+    pop = [Individual(id=name.replace("+", "_"), generation=0, source=src,
+                      func_name="compute_reward", operation="initial")
+           for name, src in rewards.items()]
+    limits = SandboxLimits(**{**(params.get("sandbox") or {}), **(s1.get("sandbox") or {})})
+    with SandboxPool(int(s1.get("workers", 2)), limits) as pool:
+        DatasetEvaluator(ds, pool, RulesConfig.from_dict(s1.get("rules")), s1.get("budget_s"))(pop)
+    for i in pop:
+        if i.failed:
+            log("fixed set %s: %s failed Stage I's evaluation: %s", which, i.id, i.failure)
+    return sorted(pop, key=lambda i: (i.score is None, -(i.score or 0.0)))
+
+
 def _configs(params: dict[str, Any]) -> tuple[Any, Any]:
     pc = params["proxy_consistency"]
     out = []
@@ -93,14 +137,33 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
                         "stage3_fidelity": list(cfg3.train_seeds),
                         "manifest": {"stage2": cfg2.eval_episodes, "stage3": cfg3.eval_episodes},
                         "bootstrap": int(params.get("seed", 0))})
-        finalists = select_finalists(load_ranked_population(r1_path), n, str(pc.get("select", "top")))
-        if len(finalists) < n:
-            r.log("only %d candidates in %s (finalists %d)", len(finalists), r1_path, n)
-        m2, c2 = measure(cfg2, finalists, cache / "stage2", train=train, evaluate=evaluate, log=r.log)
-        m3, c3 = measure(cfg3, finalists, cache / "stage3", train=train, evaluate=evaluate, log=r.log)
+        how = str(pc.get("select", "top"))
+        if how in FIXED_SETS:
+            finalists = [i for i in fixed_set_candidates(params, how, r.log) if not i.failed]
+            source = f"evonav.search.reward_set:{how}"
+        else:
+            source = str(r1_path)
+            finalists = select_finalists(load_ranked_population(r1_path), n, how)
+            if len(finalists) < n:
+                r.log("only %d candidates in %s (finalists %d)", len(finalists), r1_path, n)
+        if pc.get("store"):
+            from evonav.search.fidelity import measure_stored
+            from evonav.search.outcome_store import OutcomeStore
+
+            store = OutcomeStore(pc["store"])
+            reuse = [OutcomeStore(x) for x in (pc.get("reuse") or [])]
+            m2, c2 = measure_stored(cfg2, finalists, store, cache / "runs", reuse=reuse,
+                                    train=train, evaluate=evaluate, log=r.log)
+            m3, c3 = measure_stored(cfg3, finalists, store, cache / "runs", reuse=reuse,
+                                    train=train, evaluate=evaluate, log=r.log)
+        else:
+            m2, c2 = measure(cfg2, finalists, cache / "stage2", train=train, evaluate=evaluate,
+                             log=r.log)
+            m3, c3 = measure(cfg3, finalists, cache / "stage3", train=train, evaluate=evaluate,
+                             log=r.log)
         meas = pd.concat([m2, m3], ignore_index=True)
         costs = pd.concat([c2, c3], ignore_index=True)
-        pairs = px.unrefined_pairs(m2, m3, str(r1_path))
+        pairs = px.unrefined_pairs(m2, m3, source)
         d2, d3 = (Path(d.format(setting=setting)) for d in REFINED_DIRS)
         refined, notes = px.as_refined_pairs(r1_path, d2, d3)
         for note in notes:
@@ -116,9 +179,10 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         stats.to_csv(files["stats"], index=False)
         meas.to_csv(files["measurements"], index=False)
         costs.to_csv(files["costs"], index=False)
-        how = str(pc.get("select", "top"))
-        intro = (f"Proxy consistency ({setting}): {len(finalists)} Stage I candidates "
-                 f"({'top of R1' if how == 'top' else 'evenly spaced ranks of R1'}), "
+        what = {"top": "top of R1", "spread": "evenly spaced ranks of R1",
+                "fidelity_set": "the fidelity set of evonav.search.reward_set, Score1 here",
+                "extended_set": "the extended set of evonav.search.reward_set, Score1 here"}[how]
+        intro = (f"Proxy consistency ({setting}): {len(finalists)} candidates ({what}), "
                  f"unrefined, at Stage II fidelity (K={cfg2.train_steps}, E={cfg2.eval_episodes}, "
                  f"seeds {list(cfg2.train_seeds)}) and Stage III fidelity (K={cfg3.train_steps}, "
                  f"E={cfg3.eval_episodes}, seeds {list(cfg3.train_seeds)}); outcome q = SR - CR at "
@@ -135,6 +199,8 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
                         "finalists_distinct_score1": len({round(float(i.score), 12) for i in finalists
                                                           if i.score is not None}),
                         "trainings": int(len(costs)),
+                        "reused_trainings": int(costs["reused"].sum())
+                        if "reused" in costs.columns and len(costs) else 0,
                         "failed_trainings": int((~costs["ok"].astype(bool)).sum()) if len(costs) else 0,
                         "env_steps": int(costs["env_steps"].sum()) if len(costs) else 0,
                         "train_wall_s": float(costs["wall_s"].sum()) if len(costs) else 0.0,
@@ -144,4 +210,5 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
     return {"files": {k: str(v) for k, v in files.items()}, "metrics": metrics, "table": wide}
 
 
-__all__ = ["run", "select_finalists", "REFINED_DIRS", "MANIFEST_NOTE"]
+__all__ = ["run", "select_finalists", "fixed_set_candidates", "FIXED_SETS", "REFINED_DIRS",
+           "MANIFEST_NOTE"]
