@@ -214,6 +214,13 @@ def truth_q(store_dir: str | Path, preset: str, setting: str, seeds, *, scale: f
     return pd.Series(out, dtype=float)
 
 
+def _rel(path) -> str:
+    """``path`` relative to the repository root when it lies inside it (tables stay portable)."""
+    root = Path(__file__).resolve().parents[1]
+    p = Path(path).resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else str(path)
+
+
 def cmd_oos(args: argparse.Namespace) -> None:
     from key_choice import oos_table
 
@@ -252,7 +259,7 @@ def cmd_oos(args: argparse.Namespace) -> None:
     text = ["## Rules key chosen out of sample", "",
             f"Truth: {len(q)} of 32 rewards measured (Stage III recipe at its final budget, seeds "
             f"{list(args.truth_seeds)}, q = SR - CR at H = 20, mean of the seeds; store "
-            f"{args.store}). Split fixed before scoring (reward_set.split_halves): selection "
+            f"{_rel(args.store)}). Split fixed before scoring (reward_set.split_halves): selection "
             f"{row['n_sel']} with truth, held-out {row['n_held']} with truth. Intervals: seeded "
             f"percentile bootstrap over rewards ({args.bootstrap} resamples, seed {args.seed}).", "",
             f"**Chosen on the selection half: {choice.key}** -- {choice.reason}. "

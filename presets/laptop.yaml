@@ -48,8 +48,8 @@ stage1:                   # evolution via analytical rules
   workers: 2              # sandbox worker processes
   budget_s: 120           # CPU-time budget per candidate evaluation (s; wall-clock backstop: sandbox wall_factor x this)
   rules:
-    key: [succeeded, not_collided, progress, neg_intrusion, min_gap, neg_time]   # tiers: reached goal > still going > collided; within a tier by the terms below (docs/score1.md: chosen by Stage III prediction)
-    bins: {progress: 1.0, neg_intrusion: 0.5, min_gap: 0.1}   # floor widths (m, s, m): near-ties of progress let intrusion time, then the smallest gap, then time decide
+    key: [succeeded, not_collided, progress]   # tiers: reached goal > still going > collided; within a tier by progress (K1, chosen out of sample: benchmarks/results/rules_key_oos.md, docs/score1.md; K6 was [succeeded, not_collided, progress, neg_intrusion, min_gap, neg_time] with bins {progress: 1.0, neg_intrusion: 0.5, min_gap: 0.1})
+    bins: {}                # floor widths per component (m, s, m), e.g. {progress: 1.0}: near-ties of a component let the next one decide
     progress_bin: 0.0
     constant_reward_score: 0.0
 

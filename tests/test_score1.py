@@ -157,8 +157,7 @@ def test_default_rules_are_the_measured_key_and_a_custom_key_brings_no_bins():
 
     d = RulesConfig()
     assert d.key == DEFAULT_KEY and d.bins == DEFAULT_BINS
-    assert d.describe() == ("succeeded > not_collided > progress[1] > neg_intrusion[0.5] > "
-                            "min_gap[0.1] > neg_time")  # K6 of docs/score1.md
+    assert d.describe() == "succeeded > not_collided > progress"  # K1 of docs/score1.md
     for preset in ("smoke", "laptop", "workstation", "paper"):
         assert RulesConfig.from_dict(load_preset(preset)["stage1"]["rules"]) == d, preset
     assert RulesConfig.from_dict({"key": list(K1.key)}) == K1

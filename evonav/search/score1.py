@@ -8,11 +8,12 @@ trajectory's step count), two orderings of the trajectories are compared at ever
   paper's measurement matrix: intrusion time into the humans' predicted positions, the smallest
   gap to a human so far, elapsed time); a component can be binned (``bins``) so that near-ties
   of a higher component let the lower ones decide. The default key (:data:`DEFAULT_KEY`,
-  :data:`DEFAULT_BINS`): the outcome tiers, then progress in 1 m steps, then intrusion time in
-  0.5 s steps, then the smallest gap in 0.1 m steps, then time. It was chosen by what it predicts:
-  of seven candidate keys, its Score1 ranking of 16 fixed rewards has the highest Spearman
-  correlation with their trained Stage III outcome (``docs/score1.md``,
-  ``benchmarks/rules_key.py``);
+  :data:`DEFAULT_BINS`): the outcome tiers, then progress, unbinned (K1 of ``docs/score1.md``).
+  It was chosen out of sample (issue 27): of seven candidate keys, it has the highest Spearman
+  with the trained Stage III outcome on the selection half of 32 fixed rewards, no key within its
+  interval both keeps the seed off the ceiling and leaves a safety term unpenalised, and its
+  Spearman on the held-out half is 0.72 [0.32, 0.92] (``benchmarks/rules_key.py oos``,
+  ``benchmarks/results/rules_key_oos.md``);
 * the **reward ranking**: the candidate's cumulative reward over steps ``1..f``.
 
 A trajectory that ended before ``f`` (success, collision) is frozen at its final state: it keeps
@@ -39,12 +40,16 @@ from evonav.data.frames import ScenarioFrames, frames_from_episodes  # noqa: F40
 #: predicted positions, ``intrusion_dist`` centre distance), min_gap (smallest surface gap to a
 #: human so far, m, capped at ``gap_cap``).
 KEY_COMPONENTS = ("succeeded", "progress", "not_collided", "neg_time", "neg_intrusion", "min_gap")
-DEFAULT_KEY = ("succeeded", "not_collided", "progress", "neg_intrusion", "min_gap", "neg_time")
-#: Bin widths of the default key (sorted by component, as :meth:`RulesConfig.from_dict` stores
-#: them).
-DEFAULT_BINS = (("min_gap", 0.1), ("neg_intrusion", 0.5), ("progress", 1.0))
-#: The outcome tiers alone (the default until the Stage III measurement of docs/score1.md).
+#: The outcome tiers, then progress (K1 of docs/score1.md: the default before issue 25's in-sample
+#: choice, and again since issue 27's out-of-sample one).
 OUTCOME_KEY = ("succeeded", "not_collided", "progress")
+DEFAULT_KEY = OUTCOME_KEY
+#: Bin widths of the default key (sorted by component, as :meth:`RulesConfig.from_dict` stores
+#: them): none.
+DEFAULT_BINS: tuple[tuple[str, float], ...] = ()
+#: K6 of docs/score1.md, the default chosen in sample (issue 25) until issue 27.
+K6_KEY = ("succeeded", "not_collided", "progress", "neg_intrusion", "min_gap", "neg_time")
+K6_BINS = (("min_gap", 0.1), ("neg_intrusion", 0.5), ("progress", 1.0))
 #: The paper's literal reading, kept for comparison ("success over progress over collision").
 LITERAL_KEY = ("succeeded", "progress", "not_collided")
 
