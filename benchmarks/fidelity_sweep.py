@@ -86,9 +86,32 @@ FIDELITIES: dict[str, dict[str, Any]] = {
     "ppo_250k_e100": dict(base="stage3", steps=250_000, seeds=(0,), episodes=100,
                           what="K 250k, E 100"),
     "ppo_500k": dict(base="stage3", steps=500_000, seeds=(0,), episodes=50, what="K 500k"),
+    "ppo_500k_x2": dict(base="stage3", steps=500_000, seeds=(0, 1), episodes=50,
+                        what="K 500k, 2 seeds"),
     "ppo_250k_h5": dict(base="stage3", steps=250_000, seeds=(0,), episodes=50, H=5, crowd=None,
                         what="K 250k, trained and evaluated at 5 humans, no curriculum"),
+    # the same trainings evaluated on the stage2 manifest, whose scenarios the truth (stage3
+    # manifest) does not share: the fair comparison with the A2C rows (column shares_truth)
+    "ppo_100k_m2": dict(base="stage3", steps=100_000, seeds=(0,), episodes=50, manifest="stage2",
+                        what="K 100k, stage2 manifest"),
+    "ppo_250k_m2": dict(base="stage3", steps=250_000, seeds=(0,), episodes=50, manifest="stage2",
+                        what="K 250k, stage2 manifest"),
+    "ppo_250k_x2_m2": dict(base="stage3", steps=250_000, seeds=(0, 1), episodes=50,
+                           manifest="stage2", what="K 250k, 2 seeds, stage2 manifest"),
+    "ppo_500k_m2": dict(base="stage3", steps=500_000, seeds=(0,), episodes=50, manifest="stage2",
+                        what="K 500k, stage2 manifest (Stage II's default since issue 27)"),
+    "ppo_500k_x2_m2": dict(base="stage3", steps=500_000, seeds=(0, 1), episodes=50,
+                           manifest="stage2", what="K 500k, 2 seeds, stage2 manifest"),
+    "ppo_250k_h5_m2": dict(base="stage3", steps=250_000, seeds=(0,), episodes=50, H=5, crowd=None,
+                           manifest="stage2", what="K 250k at 5 humans, stage2 manifest"),
 }
+
+# Why the ``_m2`` rows exist: a Stage III-recipe fidelity evaluated on its base's manifest
+# (``stage3``, episodes 0-49) is scored on half of the truth's own 100 episodes, so the two share
+# the scenario draw and its noise; measured, that lifts rho (ppo_500k seed 1: 0.58 on stage3[0:50]
+# against 0.14 on stage2[0:50], the same models). Such rows are shown (shares_truth) but do not
+# compete in the choice rule; the A2C rows and the ``_m2`` rows are evaluated on scenarios the
+# truth never sees.
 
 #: The fidelity of the Stage II default before the sweep (the one each other is compared with).
 DEFAULT_FIDELITY = "a2c_40k"
@@ -141,6 +164,8 @@ def fidelity_cfg(params: dict[str, Any], spec: dict[str, Any], *, workers: int |
         ch["human_nums"] = (int(spec["H"]),)
     if "crowd" in spec and spec["crowd"] != "stage":
         ch["crowd"] = spec["crowd"]
+    if spec.get("manifest"):
+        ch["stage"] = spec["manifest"]  # the evaluation manifest (training does not read it)
     return dataclasses.replace(cfg, **ch) if ch else cfg
 
 
@@ -273,8 +298,9 @@ def sweep_table(store: OutcomeStore, params: dict[str, Any], names: list[str], *
                     "CPU-s per reward": round(cpu, 1) if np.isfinite(cpu) else np.nan,
                     "rho": rho, "lo": lo, "hi": hi,
                     "seed_sd": round(noise["sd"], 3) if noise else np.nan,
-                    "d_rho": d[0], "d_lo": d[1], "d_hi": d[2]})
-        if len(j) >= 3:
+                    "d_rho": d[0], "d_lo": d[1], "d_hi": d[2],
+                    "shares_truth": cfg.stage == tcfg.stage})
+        if len(j) >= 3 and cfg.stage != tcfg.stage:  # shared episodes do not compete
             scores.append(FidelityScore(name, cpu, rho, lo, hi, len(j)))
     # only fidelities measured on every reward that has a truth compete (an unfinished run
     # cannot win on a subset)
@@ -326,12 +352,17 @@ def cmd_table(args: argparse.Namespace) -> None:
                  else "Truth, first seed vs second: n/a."), "",
             _noise_line("Truth", info["truth_seed_noise"]), "",
             t[["fidelity", "what", "seeds", "H", "n", "CPU-s per reward", "rho [95% CI]",
-               vs, "seed_sd", "recipe"]].to_markdown(index=False), "",
+               vs, "seed_sd", "shares_truth", "recipe"]].to_markdown(index=False), "",
             f"{vs}: the difference from the Stage II default's rho over the same rewards, with "
             f"a paired bootstrap interval (the rewards resampled once for both).", "",
             "seed_sd: at a fidelity with several seeds, the sd of q across its seeds on the same "
             "episodes, pooled over rewards (what `keep_seed_sd` stands for).", "",
-            f"**Choice** (cheapest with rho lower bound > 0 and rho >= 0.6): "
+            "shares_truth: the fidelity is evaluated on the truth's manifest (stage3, its first "
+            "episodes), so both share the scenario draw and its noise, which lifts rho; these rows "
+            "do not compete in the choice (the `_m2` rows are the same trainings on the stage2 "
+            "manifest).", "",
+            f"**Choice** (among fidelities not sharing the truth's episodes, the cheapest with "
+            f"rho lower bound > 0 and rho >= 0.6): "
             f"{'' if choice.qualifies else 'NONE QUALIFIES; '}{choice.reason}", ""]
     print("\n".join(text))
     out = Path(args.out)
