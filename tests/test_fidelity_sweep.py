@@ -224,10 +224,12 @@ def test_truth_is_the_proxy_consistency_stage3_recipe():
         groups = {}
         for n, k in keys.items():
             groups.setdefault(k, []).append(n)
-        assert sorted(map(sorted, groups.values())) == sorted(
-            [["a2c_40k", "a2c_40k_x2", "a2c_40k_x3"], ["ppo_250k", "ppo_250k_x2"]]
-            + [[n] for n in keys if n not in ("a2c_40k", "a2c_40k_x2", "a2c_40k_x3", "ppo_250k",
-                                              "ppo_250k_x2")])
+        # seed variants (name with _x2 / _x3) share their base's recipe, nothing else does
+        want: dict[str, list[str]] = {}
+        for n in keys:
+            want.setdefault(n.replace("_x2", "").replace("_x3", ""), []).append(n)
+        assert sorted(map(sorted, groups.values())) == sorted(map(sorted, want.values()))
+        assert ["a2c_40k", "a2c_40k_x2", "a2c_40k_x3"] in map(sorted, groups.values())
     assert recipe_key(fs.truth_cfg(params, scale=0.01)) != recipe_key(truth)
 
 
@@ -323,3 +325,18 @@ def test_committed_rows_stay_addressable_under_todays_preset():
         assert (store / key / "recipe.json").is_file(), key
     s2 = config_from_params(with_setting(params, "random"))
     assert train_key(s2) == train_key(fs.fidelity_cfg(params, fs.FIDELITIES["ppo_500k"]))
+
+
+def test_m2_rows_are_the_same_trainings_on_unshared_episodes():
+    """An ``_m2`` fidelity trains exactly what its base trains and is evaluated on the stage2
+    manifest, which the truth (stage3 manifest) does not share; only such rows compete."""
+    params = fs.load_params(argparse.Namespace(preset="laptop", setting="random"))
+    truth = fs.truth_cfg(params)
+    for name, spec in fs.FIDELITIES.items():
+        cfg = fs.fidelity_cfg(params, spec)
+        if name.endswith("_m2"):
+            base = fs.fidelity_cfg(params, fs.FIDELITIES[name[:-3]])
+            assert cfg.stage == "stage2" and base.stage == "stage3" == truth.stage
+            assert train_key(cfg) == train_key(base) and recipe_key(cfg) != recipe_key(base)
+        elif spec["base"] == "stage2":
+            assert cfg.stage != truth.stage  # the A2C rows never shared the truth's episodes
