@@ -57,7 +57,7 @@ stage2:                   # proxy rollouts: the Stage III recipe at a quarter of
   input: out/stage1/{setting}/population.json
   population: 8           # the top candidates of Stage I that enter (null = all N)
   rounds: 1               # G2 (laptop: 1 = Stage II selects the finalists at the measured fidelity, no edit rounds; each round costs every method 4.0M env-steps under the equal budget; rounds 4 = budget 24,059,904, docs/fidelity.md "Fidelity sweep")
-  train_steps: 500000    # K2 env-steps per training (fidelity ppo_500k: Spearman with the 2M Stage III outcome 0.70 [0.29, 0.92] over 16 rewards; the A2C proxy at 40k: 0.40 [-0.08, 0.75])
+  train_steps: 500000    # K2 env-steps per training (fidelity sweep, 16 rewards, this recipe on the stage2 manifest: Spearman with the 2M Stage III outcome 0.64 [0.14, 0.93] for seed 0, the default, 0.49 [-0.05, 0.85] for the mean of seeds 0 and 1; the A2C proxy at 40k: 0.40 [-0.08, 0.75])
   algo: ppo_crowd_e1      # the Stage III recipe (the A2C proxy, a2c_proxy / proxy_a2c at H 5, predicted weakly at every K, E, seed count and horizon measured)
   policy: crowdnav_laptop_w64
   human_num: 20           # crowd size of the evaluation (and of training without a crowd schedule; null = eval.human_num)
