@@ -43,7 +43,8 @@ from scipy.stats import spearmanr
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evonav.search.reward_set import extended_set, reward_set, split_halves  # noqa: E402
 
-from evonav.search.score1 import LITERAL_KEY, OUTCOME_KEY, RulesConfig, Score1  # noqa: E402
+from evonav.search.score1 import (K6_BINS, K6_KEY, LITERAL_KEY, OUTCOME_KEY,  # noqa: E402
+                                  RulesConfig, Score1)
 
 #: The candidate keys: name -> RulesConfig (see docs/score1.md).
 KEYS: dict[str, RulesConfig] = {
@@ -58,9 +59,7 @@ KEYS: dict[str, RulesConfig] = {
     "K5 outcome>progress[0.5]>gap>intrusion": RulesConfig(
         key=("succeeded", "not_collided", "progress", "min_gap", "neg_intrusion"),
         bins=(("min_gap", 0.1), ("progress", 0.5))),
-    "K6 outcome>progress[1]>intrusion>gap>time": RulesConfig(
-        key=("succeeded", "not_collided", "progress", "neg_intrusion", "min_gap", "neg_time"),
-        bins=(("min_gap", 0.1), ("neg_intrusion", 0.5), ("progress", 1.0))),
+    "K6 outcome>progress[1]>intrusion>gap>time": RulesConfig(key=K6_KEY, bins=K6_BINS),
     "K7 outcome>time[1]>progress[0.5]>intrusion": RulesConfig(
         key=("succeeded", "not_collided", "neg_time", "progress", "neg_intrusion"),
         bins=(("neg_time", 1.0), ("progress", 0.5))),

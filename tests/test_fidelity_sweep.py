@@ -44,6 +44,9 @@ def test_sets_and_old_api():
     fset = rset.fidelity_set()
     assert len(fset) >= 16 and set(fset) <= set(ext)
     assert {rset.origin(n) for n in fset} == {"hand", "generated"}
+    # proxy_consistency's fixed sets, by name, with the sizes the plan counts
+    assert {w: len(rset.named_set(w)) for w in rset.FIXED_SETS} == rset.FIXED_SETS
+    assert rset.named_set("fidelity_set") == fset
 
 
 def test_split_is_fixed_disjoint_and_stratified():

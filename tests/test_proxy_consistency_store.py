@@ -19,20 +19,7 @@ from evonav.search.outcome_store import OutcomeStore, measure_per_seed, recipe_k
 from evonav.search.population import Individual
 from evonav.stages import proxy_consistency as stage
 from evonav.stages._common import with_setting
-
-
-@dataclasses.dataclass
-class FakeRes:
-    """What a training returns (:class:`evonav.rl.tasks.TrainResult`'s fields that are read)."""
-    ok: bool
-    seed: int
-    env_steps: int = 10
-    wall_s: float = 1.0
-    cpu_s: float = 1.0
-    gpu_s: float = 0.0
-    model_path: str | None = "m.zip"
-    failure: dict | None = None
-    extra: dict = dataclasses.field(default_factory=dict)
+from test_report_proxy import FakeRes  # what a training returns
 
 
 def _q(stage_name: str, k: int) -> float:

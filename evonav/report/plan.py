@@ -166,11 +166,11 @@ def _proxy(a: Acc, params: Mapping[str, Any]) -> None:
     from evonav.search.fidelity import fidelity_config
 
     pc = params["proxy_consistency"]
-    how = str(pc.get("select", "top"))
-    if how in ("fidelity_set", "extended_set"):
-        from evonav.search import reward_set
+    from evonav.search.reward_set import FIXED_SETS
 
-        n = len(reward_set.FIDELITY_SET) if how == "fidelity_set" else len(reward_set.extended_set())
+    how = str(pc.get("select", "top"))
+    if how in FIXED_SETS:
+        n = FIXED_SETS[how]
     else:
         n = min(int(pc["finalists"]), int(params["stage1"]["population"]))
     if pc.get("store"):

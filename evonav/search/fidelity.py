@@ -13,7 +13,6 @@ protocol's worst metric tuple (:func:`evonav.rl.evaluate.failed_metrics`, q = -1
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -64,6 +63,14 @@ def per_seed_q(episodes_csv: Path, human_num: int) -> dict[int, float]:
             for s, g in ep.groupby("train_seed")}
 
 
+def manifest_label(cfg: RefineConfig) -> str:
+    """How a measurement names its evaluation, e.g. ``stage2[0:50] horizon 100, outcomes at full
+    length``."""
+    return (f"{cfg.stage}[0:{cfg.eval_episodes}]"
+            + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else "")
+            + (", outcomes at full length" if cfg.full_outcomes else ""))
+
+
 def measure(cfg: RefineConfig, pop: Sequence[Individual], folder: str | Path, *,
             train: Callable | None = None, evaluate: Callable | None = None,
             log: Callable[[str], None] = lambda m: None) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -104,9 +111,7 @@ def measure(cfg: RefineConfig, pop: Sequence[Individual], folder: str | Path, *,
                      "q_seeds": ";".join(f"{s}:{v:.4f}" for s, v in sorted(qs.items())),
                      "seeds_ok": len(ok), "seeds": ",".join(str(s) for s in cfg.train_seeds),
                      "train_steps": cfg.train_steps, "H": h,
-                     "manifest": f"{cfg.stage}[0:{cfg.eval_episodes}]"
-                                 + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else "")
-                                 + (", outcomes at full length" if cfg.full_outcomes else ""),
+                     "manifest": manifest_label(cfg),
                      "ok": bool(ok), "failure": failure, "folder": str(runs_dir / ind.id)})
         log(f"  {cfg.stage} {ind.id}: q={q:.3f} ({len(ok)}/{len(res)} trainings ok)")
     return pd.DataFrame(rows), pd.DataFrame(costs)
@@ -145,13 +150,14 @@ def measure_stored(cfg: RefineConfig, pop: Sequence[Individual], store: Any,
     h = int(cfg.human_nums[0])
     rows, costs = [], []
     for ind in pop:
-        per = []
+        per, roots = [], set()
         for s in cfg.train_seeds:
             st = where(ind.digest, s)
             if st is None:  # an infrastructure failure: not stored, trained again next time
                 continue
-            row = json.loads(st.path(rkey, ind.digest, s).read_text())
+            row = st.get(rkey, ind.digest, s)
             per.append(row)
+            roots.add(str(st.root))
             costs.append({"fidelity": cfg.stage, "candidate": ind.id, "seed": int(s),
                           "env_steps": int(row["env_steps"]), "wall_s": float(row["train_wall_s"]),
                           "cpu_s": float(row["train_cpu_s"]), "gpu_s": 0.0,
@@ -169,15 +175,11 @@ def measure_stored(cfg: RefineConfig, pop: Sequence[Individual], store: Any,
                      "q_seeds": ";".join(f"{int(r['seed'])}:{float(r['q']):.4f}" for r in per),
                      "seeds_ok": len(ok), "seeds": ",".join(str(s) for s in cfg.train_seeds),
                      "train_steps": cfg.train_steps, "H": h,
-                     "manifest": f"{cfg.stage}[0:{cfg.eval_episodes}]"
-                                 + (f" horizon {cfg.horizon_steps}" if cfg.horizon_steps else "")
-                                 + (", outcomes at full length" if cfg.full_outcomes else ""),
+                     "manifest": manifest_label(cfg),
                      "ok": bool(ok), "failure": failure,
-                     "folder": ";".join(sorted({c["store"] for c in costs
-                                                if c["candidate"] == ind.id}))
-                               + f" ({rkey}/{ind.digest}-s*.json)"})
+                     "folder": ";".join(sorted(roots)) + f" ({rkey}/{ind.digest}-s*.json)"})
         log(f"  {cfg.stage} {ind.id}: q={rows[-1]['q']:.3f} ({len(ok)}/{len(per)} trainings ok)")
     return pd.DataFrame(rows), pd.DataFrame(costs)
 
 
-__all__ = ["fidelity_config", "measure", "measure_stored", "per_seed_q"]
+__all__ = ["fidelity_config", "manifest_label", "measure", "measure_stored", "per_seed_q"]

@@ -127,6 +127,10 @@ class OutcomeStore:
     def has(self, recipe: str, digest: str, seed: int) -> bool:
         return self.path(recipe, digest, seed).is_file()
 
+    def get(self, recipe: str, digest: str, seed: int) -> dict[str, Any]:
+        """The stored row of one (recipe, reward digest, seed) (FileNotFoundError if absent)."""
+        return json.loads(self.path(recipe, digest, seed).read_text())
+
     def put(self, row: Mapping[str, Any]) -> Path:
         p = self.path(row["recipe"], row["digest"], row["seed"])
         p.parent.mkdir(parents=True, exist_ok=True)

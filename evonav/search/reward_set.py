@@ -217,6 +217,17 @@ def fidelity_set() -> dict[str, str]:
     return {n: ext[n] for n in FIDELITY_SET}
 
 
+#: The fixed sets by name (``proxy_consistency.select``): name -> its size.
+FIXED_SETS = {"fidelity_set": len(FIDELITY_SET), "extended_set": 32}
+
+
+def named_set(which: str) -> dict[str, str]:
+    """``{name: source}`` of the fixed set called ``which`` (one of :data:`FIXED_SETS`)."""
+    if which not in FIXED_SETS:
+        raise ValueError(f"fixed set must be one of {tuple(FIXED_SETS)}, got {which!r}")
+    return fidelity_set() if which == "fidelity_set" else extended_set()
+
+
 def set_digest(rewards: dict[str, str]) -> str:
     """A short SHA-256 over the set's names and sources (recorded beside results, so that a
     changed set, e.g. after an edit of the offline proposer, is visible)."""

@@ -44,6 +44,7 @@ import pandas as pd
 
 from evonav.report import proxy as px
 from evonav.runrecord import start_run, write_json
+from evonav.search import reward_set as _reward_set
 from evonav.search.fidelity import fidelity_config, measure
 from evonav.stages._common import load_ranked_population, with_setting
 
@@ -69,35 +70,27 @@ def select_finalists(r1: list, n: int, how: str = "top") -> list:
 
 
 #: ``select`` values that measure a fixed reward set instead of R1.
-FIXED_SETS = ("fidelity_set", "extended_set")
+FIXED_SETS = tuple(_reward_set.FIXED_SETS)
 
 
 def fixed_set_candidates(params: dict[str, Any], which: str, log: Any = lambda *a: None) -> list:
     """The rewards of a fixed set (:mod:`evonav.search.reward_set`) as Individuals scored by
     Stage I's Score1 in ``params['setting']`` (stage1's dataset, scenarios, rules, sandbox),
     best first (a reward that fails in the sandbox keeps no score and goes last)."""
-    from evonav.data.dataset import TrajectoryDataset
-    from evonav.rewards.sandbox import SandboxLimits, SandboxPool
-    from evonav.search import reward_set
+    from evonav.rewards.sandbox import SandboxPool
     from evonav.search.evaluate1 import DatasetEvaluator
     from evonav.search.population import Individual
     from evonav.search.score1 import RulesConfig
+    from evonav.stages.stage1 import load_dataset, sandbox_limits
 
-    if which not in FIXED_SETS:
-        raise ValueError(f"fixed set must be one of {FIXED_SETS}, got {which!r}")
-    rewards = reward_set.fidelity_set() if which == "fidelity_set" else reward_set.extended_set()
+    rewards = _reward_set.named_set(which)
     s1 = params["stage1"]
-    setting = params["setting"]
-    ds = TrajectoryDataset.load(Path(s1.get("dataset", "data/trajectories/{setting}")
-                                     .format(setting=setting)), setting)
-    if s1.get("scenarios"):
-        ds = ds.subset(int(s1["scenarios"]))
     pop = [Individual(id=name.replace("+", "_"), generation=0, source=src,
                       func_name="compute_reward", operation="initial")
            for name, src in rewards.items()]
-    limits = SandboxLimits(**{**(params.get("sandbox") or {}), **(s1.get("sandbox") or {})})
-    with SandboxPool(int(s1.get("workers", 2)), limits) as pool:
-        DatasetEvaluator(ds, pool, RulesConfig.from_dict(s1.get("rules")), s1.get("budget_s"))(pop)
+    with SandboxPool(int(s1.get("workers", 2)), sandbox_limits(params)) as pool:
+        DatasetEvaluator(load_dataset(params), pool, RulesConfig.from_dict(s1.get("rules")),
+                         s1.get("budget_s"))(pop)
     for i in pop:
         if i.failed:
             log("fixed set %s: %s failed Stage I's evaluation: %s", which, i.id, i.failure)

@@ -46,21 +46,39 @@ def reference_scores(evaluator: DatasetEvaluator) -> dict[str, Any]:
     return {i.id: (i.score if not i.failed else None) for i in refs}
 
 
+def dataset_dir(params: dict[str, Any]) -> Path:
+    """Stage I's dataset folder for ``params['setting']`` (``stage1.dataset``)."""
+    s1 = params["stage1"]
+    return Path(s1.get("dataset", "data/trajectories/{setting}").format(setting=params["setting"]))
+
+
+def load_dataset(params: dict[str, Any]) -> TrajectoryDataset:
+    """Stage I's dataset for ``params['setting']``, cut to ``stage1.scenarios`` when set."""
+    ds = TrajectoryDataset.load(dataset_dir(params), params["setting"])
+    n = params["stage1"].get("scenarios")
+    return ds.subset(int(n)) if n else ds
+
+
+def sandbox_limits(params: dict[str, Any]) -> SandboxLimits:
+    """The sandbox limits of Stage I's candidate runs: ``sandbox``, overridden by
+    ``stage1.sandbox``."""
+    s1 = params["stage1"]
+    return SandboxLimits(**{**(params.get("sandbox") or {}), **(s1.get("sandbox") or {})})
+
+
 def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None = None
         ) -> dict[str, Any]:
     """Stage I in ``setting`` (DVC ``foreach``; None = the first of ``settings``)."""
     params = with_setting(params, setting)
     s1 = params["stage1"]
     outdir = Path(outdir)
-    dataset_dir = Path(s1.get("dataset", "data/trajectories/{setting}").format(setting=params["setting"]))
     setting = params["setting"]
     with start_run(outdir, stage="stage1", params=params) as r:
         require_llm_server(params, "stage1")  # a dead server refuses here, before any work
-        fp = fingerprint(params, ("stage1", "llm", "seed"), [dataset_dir / f"{setting}.meta.json"])
+        fp = fingerprint(params, ("stage1", "llm", "seed"),
+                         [dataset_dir(params) / f"{setting}.meta.json"])
         prepare_persistent_folder(outdir, fp, r.log)
-        ds = TrajectoryDataset.load(dataset_dir, setting)
-        if s1.get("scenarios"):
-            ds = ds.subset(int(s1["scenarios"]))
+        ds = load_dataset(params)
         cfg = Stage1Config(seed=int(params.get("seed", 0)),
                            **{k: s1[k] for k in SEARCH_KEYS if k in s1})
         r.seeds["search"] = cfg.seed
@@ -68,8 +86,7 @@ def run(params: dict[str, Any], outdir: str | os.PathLike, setting: str | None =
         proposer = make_proposer(params, outdir)
         if hasattr(proposer, "set_fitness_note"):  # the LLM learns what Score1 rewards
             proposer.set_fitness_note(explain(rules))
-        limits = SandboxLimits(**{**(params.get("sandbox") or {}), **(s1.get("sandbox") or {})})
-        with SandboxPool(int(s1.get("workers", 2)), limits) as pool:
+        with SandboxPool(int(s1.get("workers", 2)), sandbox_limits(params)) as pool:
             evaluator = DatasetEvaluator(ds, pool, rules, s1.get("budget_s"))
             refs = reference_scores(evaluator)
             r.log("reference Score1: %s", refs)
