@@ -161,8 +161,10 @@ def run_asha(candidates: Sequence[str], rungs: Sequence[Rung],
                 out.append(Measurement(cand, k, v, cost, "stopped"))
                 break
             out.append(Measurement(cand, k, v, cost, "promoted"))
-        study.tell(trial, value_told, state=state) if state == TrialState.COMPLETE \
-            else study.tell(trial, state=state)
+        if state == TrialState.COMPLETE:
+            study.tell(trial, value_told, state=state)
+        else:  # a pruned or failed trial has no final value
+            study.tell(trial, state=state)
         if stopped:
             break
     pick, pick_rung, pick_value = _pick(out)
