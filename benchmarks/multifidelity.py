@@ -1,11 +1,14 @@
 """Multi-fidelity scheduling (ASHA) against EvoNav's three fixed stages, at equal compute, replayed.
 
-    .venv/bin/python benchmarks/multifidelity.py [--pool 12] [--out benchmarks/results/multifidelity]
+    .venv/bin/python benchmarks/multifidelity.py [--setting random|no_random] [--pool 12] [--pools 300]
 
-Issue 27, item 4. No training happens here: every number is a recorded training of the fidelity
-sweep (``benchmarks/results/fidelity_sweep/outcomes.csv``, w/ random, 16 rewards of the fidelity
-set) and each reward's Stage I Score1 under the default key K1
-(``docs/results/proxy_consistency_fidelity_set/random.csv``). A method sees a pool of rewards in
+Issue 27, item 4. No training happens here: every number is a recorded training of the 16 rewards
+of the fidelity set. w/ random: the fidelity sweep's rows
+(``benchmarks/results/fidelity_sweep/outcomes.csv``, every fidelity below); w/o random: proxy
+consistency's measurements of that setting
+(``docs/results/proxy_consistency_fidelity_set/no_random_*.csv``: ``ppo_500k`` and ``truth``
+only, so only the ladders without ``a2c_40k``). Each reward's Stage I Score1 under the default
+key K1 comes from proxy consistency's measurements of the setting. A method sees a pool of rewards in
 Stage I order (Score1, highest first), spends training env-steps at the fidelities below, and
 deploys one reward. All methods select with the truth recipe's training seed ``s`` and are
 judged by the other seed's outcome (the winner's curse stays out of the judgement); both
@@ -56,27 +59,58 @@ sys.path.insert(0, str(ROOT))
 from evonav.search.schedule import Rung, ScheduleConfig, run_asha  # noqa: E402
 
 OUTCOMES = ROOT / "benchmarks/results/fidelity_sweep/outcomes.csv"
-SCORE1 = ROOT / "docs/results/proxy_consistency_fidelity_set/random.csv"
-#: fidelity -> (recipe key, seed or None = the selecting truth seed)
-FIDELITIES = {"a2c_40k": ("54c444d8769d", 0), "ppo_100k": ("cc113d15d724", 0),
-              "ppo_500k": ("251efb9daf96", 0), "truth": ("1710b1b70b18", None)}
+PC = ROOT / "docs/results/proxy_consistency_fidelity_set"
+#: w/ random: fidelity -> (recipe key in the sweep's outcomes, seed or None = the selecting seed)
+FIDELITIES = {"a2c_40k": ("54c444d8769d", 0), "ppo_500k": ("251efb9daf96", 0),
+              "truth": ("1710b1b70b18", None)}
 LADDERS = {"a2c>500k>truth": ("a2c_40k", "ppo_500k", "truth"),
            "500k>truth": ("ppo_500k", "truth"),
            "a2c>truth": ("a2c_40k", "truth")}
 ETAS = (2, 3)
 
 
-def load() -> tuple[pd.DataFrame, pd.Series]:
-    """(q, env_steps) per (reward, recipe, seed), and Score1 (K1) per reward."""
-    o = pd.read_csv(OUTCOMES)
-    o = o[o["ok"].astype(bool)].drop_duplicates(["reward", "recipe", "seed"])
-    s1 = pd.read_csv(SCORE1)
-    s1 = s1[(s1["kind"] == "unrefined") & (s1["pair"].astype(str) == "12")]
-    # the two files name a few rewards differently (seed+time / seed_time): join on the code digest
-    digest = s1["y_source"].str.extract(r"/([0-9a-f]{16})-s")[0]
-    name = dict(zip(o["digest"], o["reward"]))
-    score1 = pd.Series(s1["x"].astype(float).values, index=[name[d] for d in digest])
-    return o.set_index(["reward", "recipe", "seed"])[["q", "env_steps"]], score1
+def _score1(setting: str) -> pd.Series:
+    """Score1 (K1) per reward digest, from proxy consistency's measurements of the setting."""
+    m = pd.read_csv(PC / f"{setting}_measurements.csv")
+    return m.drop_duplicates("digest").set_index("digest")["score1"].astype(float)
+
+
+def load(setting: str = "random") -> tuple[pd.DataFrame, pd.Series, list[str]]:
+    """(q, env_steps) per (reward, fidelity, seed); Score1 (K1) per reward; the sources read.
+
+    ``random``: the fidelity sweep's recorded rows (every fidelity above). ``no_random``: proxy
+    consistency's measurements of that setting, which hold ``ppo_500k`` (its Stage II) and
+    ``truth`` (its Stage III) per seed, with the env-steps of its costs file.
+    """
+    if setting == "random":
+        o = pd.read_csv(OUTCOMES)
+        o = o[o["ok"].astype(bool)].drop_duplicates(["reward", "recipe", "seed"])
+        by_recipe = {rec: f for f, (rec, _) in FIDELITIES.items()}
+        o = o[o["recipe"].isin(by_recipe)].assign(fidelity=lambda d: d["recipe"].map(by_recipe))
+        seed_of = {f: sd for f, (_, sd) in FIDELITIES.items()}
+        o = o[[seed_of[f] is None or sd == seed_of[f] for f, sd in zip(o["fidelity"], o["seed"])]]
+        names = dict(zip(o["digest"], o["reward"]))
+        s1 = _score1(setting)
+        score1 = pd.Series(s1.values, index=[names[d] for d in s1.index])
+        table = o.set_index(["reward", "fidelity", "seed"])[["q", "env_steps"]]
+        return table, score1, [str(OUTCOMES.relative_to(ROOT)),
+                               str((PC / f"{setting}_measurements.csv").relative_to(ROOT))]
+    m = pd.read_csv(PC / f"{setting}_measurements.csv")
+    c = pd.read_csv(PC / f"{setting}_costs.csv")
+    fid = {"stage2": "ppo_500k", "stage3": "truth"}
+    rows = []
+    for _, r in m[m["ok"].astype(bool)].iterrows():
+        for part in str(r["q_seeds"]).split(";"):
+            seed, q = part.split(":")
+            steps = c[(c["fidelity"] == r["fidelity"]) & (c["candidate"] == r["candidate"])
+                      & (c["seed"] == int(seed))]["env_steps"]
+            rows.append({"reward": r["candidate"], "fidelity": fid[r["fidelity"]],
+                         "seed": int(seed), "q": float(q), "env_steps": int(steps.iloc[0])})
+    t = pd.DataFrame(rows)
+    t = t[(t["fidelity"] == "truth") | (t["seed"] == 0)]  # Stage II: seed 0, as the stage trains
+    score1 = m.drop_duplicates("candidate").set_index("candidate")["score1"].astype(float)
+    return (t.set_index(["reward", "fidelity", "seed"])[["q", "env_steps"]], score1,
+            [str((PC / f"{setting}_{x}.csv").relative_to(ROOT)) for x in ("measurements", "costs")])
 
 
 class Replay:
@@ -86,8 +120,7 @@ class Replay:
         self.t, self.s = table, select_seed
 
     def key(self, fid: str, reward: str) -> tuple[str, str, int]:
-        recipe, seed = FIDELITIES[fid]
-        return reward, recipe, self.s if seed is None else seed
+        return reward, fid, self.s if fid == "truth" else 0
 
     def q(self, fid: str, reward: str) -> float:
         return float(self.t.loc[self.key(fid, reward), "q"])
@@ -96,7 +129,10 @@ class Replay:
         return int(self.t.loc[self.key(fid, reward), "env_steps"])
 
     def judge(self, reward: str) -> float:
-        return float(self.t.loc[(reward, FIDELITIES["truth"][0], 1 - self.s), "q"])
+        return float(self.t.loc[(reward, "truth", 1 - self.s), "q"])
+
+    def has(self, fid: str) -> bool:
+        return fid in set(self.t.index.get_level_values("fidelity"))
 
 
 def fixed3(pool: list[str], rp: Replay, n2: int, n3: int) -> tuple[str, int]:
@@ -135,6 +171,8 @@ def evaluate_pool(pool: list[str], table: pd.DataFrame, n2: int, n3: int) -> lis
 
         rows.append(row("fixed3", pick, budget))
         for name, ladder in LADDERS.items():
+            if not all(rp.has(f) for f in ladder):
+                continue
             for eta in ETAS:
                 res = asha(pool, rp, ladder, eta, budget)
                 rows.append(row(f"asha-{name}-eta{eta}", res.pick, res.spent_env_steps,
@@ -165,34 +203,38 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/multifidelity"))
+    ap.add_argument("--setting", default="random", choices=["random", "no_random"])
+    ap.add_argument("--out", default=None, help="default benchmarks/results/multifidelity[/no_random]")
     ap.add_argument("--pool", type=int, default=12)
     ap.add_argument("--n2", type=int, default=8)
     ap.add_argument("--n3", type=int, default=2)
     ap.add_argument("--pools", type=int, default=300, help="subsets drawn (seeded)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    table, score1 = load()
+    table, score1, sources = load(a.setting)
     rewards = sorted(score1.index, key=lambda r: (-score1[r], r))  # Stage I order
-    missing = [r for r in rewards for f in FIDELITIES
-               if f != "truth" and (r, *FIDELITIES[f]) not in table.index]
+    fids = sorted(set(table.index.get_level_values("fidelity")))
+    missing = [(r, f) for r in rewards for f in fids
+               if (r, f, 0) not in table.index or (f == "truth" and (r, f, 1) not in table.index)]
     if missing:
-        raise SystemExit(f"rows missing in {OUTCOMES}: {sorted(set(missing))}")
+        raise SystemExit(f"rows missing in {sources}: {missing}")
     full = pd.DataFrame(evaluate_pool(rewards, table, a.n2, a.n3))
     rng = np.random.default_rng(a.seed)  # a seeded sample of the C(n, pool) subsets
     combos = list(itertools.combinations(range(len(rewards)), a.pool))
     take = sorted(rng.choice(len(combos), size=min(a.pools, len(combos)), replace=False))
     subs = [[rewards[i] for i in combos[j]] for j in take]  # each keeps Stage I order
     sub = pd.DataFrame([r for p in subs for r in evaluate_pool(p, table, a.n2, a.n3)])
-    out = Path(a.out)
+    out = Path(a.out or ROOT / "benchmarks/results/multifidelity"
+               / ("" if a.setting == "random" else a.setting))
     out.mkdir(parents=True, exist_ok=True)
     full.drop(columns=["pool"]).to_csv(out / "full_pool.csv", index=False)
     s_full, s_sub = summarise(full), summarise(sub)
     s_sub.to_csv(out / "table.csv", index=False)
     fmt = {"floatfmt": ".3f", "index": False}
-    text = [f"# Multi-fidelity scheduling vs the three fixed stages (replay, w/ random)\n",
-            f"Generated by `benchmarks/multifidelity.py` from recorded trainings only "
-            f"({OUTCOMES.relative_to(ROOT)}; Score1 K1 from {SCORE1.relative_to(ROOT)}). "
+    label = {"random": "w/ random", "no_random": "w/o random"}[a.setting]
+    text = [f"# Multi-fidelity scheduling vs the three fixed stages (replay, {label})\n",
+            f"Generated by `benchmarks/multifidelity.py --setting {a.setting}` from recorded "
+            f"trainings only ({'; '.join(sources)}; Score1 under K1). "
             f"Selection with the truth's training seed s, judged by the other seed's q "
             f"(both s). Budget per run = fixed3's cost (N2 = {a.n2} at ppo_500k, N3 = {a.n3} "
             f"at truth); every ASHA run is capped at it. Reference rows (score1_top, oracle, "

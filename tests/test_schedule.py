@@ -108,7 +108,7 @@ def test_the_replay_benchmark_holds_every_method_to_fixed3s_budget():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import multifidelity as mf
 
-    table, score1 = mf.load()
+    table, score1, _ = mf.load("random")
     assert len(score1) == 16
     pool = sorted(score1.index, key=lambda r: (-score1[r], r))
     rows = mf.evaluate_pool(pool, table, n2=8, n3=2)
@@ -118,7 +118,7 @@ def test_the_replay_benchmark_holds_every_method_to_fixed3s_budget():
             assert r["pick"] in pool
         # judged by the other seed than the one that selected
         if r["pick"] is not None:
-            other = table.loc[(r["pick"], mf.FIDELITIES["truth"][0], 1 - r["select_seed"]), "q"]
+            other = table.loc[(r["pick"], "truth", 1 - r["select_seed"]), "q"]
             assert r["q"] == pytest.approx(float(other))
     # fixed3: 8 trainings at 500k and 2 at the truth recipe
     rp = mf.Replay(table, 0)
