@@ -118,6 +118,7 @@ class Replay:
 
     def __init__(self, table: pd.DataFrame, select_seed: int):
         self.t, self.s = table, select_seed
+        self.fidelities = frozenset(table.index.get_level_values("fidelity"))
 
     def key(self, fid: str, reward: str) -> tuple[str, str, int]:
         return reward, fid, self.s if fid == "truth" else 0
@@ -132,7 +133,7 @@ class Replay:
         return float(self.t.loc[(reward, "truth", 1 - self.s), "q"])
 
     def has(self, fid: str) -> bool:
-        return fid in set(self.t.index.get_level_values("fidelity"))
+        return fid in self.fidelities
 
 
 def fixed3(pool: list[str], rp: Replay, n2: int, n3: int) -> tuple[str, int]:
@@ -179,10 +180,10 @@ def evaluate_pool(pool: list[str], table: pd.DataFrame, n2: int, n3: int) -> lis
                                 {"top_measured": len(res.reached(len(ladder) - 1)),
                                  "seen": len({m.candidate for m in res.measurements})}))
         rows.append(row("score1_top", pool[0], rp.cost("truth", pool[0])))
-        rows.append({**row("oracle", max(pool, key=lambda r: judged[r]), 0)})
-        rows.append({**base, "method": "mean_pool", "pick": None, "env_steps": 0, "budget": budget,
-                     "q": float(np.mean(list(judged.values()))),
-                     "regret": best - float(np.mean(list(judged.values()))), "is_oracle": False})
+        rows.append(row("oracle", max(pool, key=lambda r: judged[r]), 0))
+        mean_q = float(np.mean(list(judged.values())))
+        rows.append({**row("mean_pool", None, 0), "q": mean_q, "regret": best - mean_q,
+                     "is_oracle": False})
     return rows
 
 
