@@ -18,6 +18,8 @@
     fresh seeds (``--check-seeds``) so that the comparison is free of the winner's curse.
     ``--keep-rule`` picks the lineages' keep rule (default: the preset's ``stage2.keep_rule``;
     :mod:`evonav.search.keep`); runs of different rules go to different folders and rows.
+    ``refine_history[-rule].csv`` gets the refined arm's versions and keep decisions (diff,
+    se, margin per edit); ``--history-only`` rebuilds it from finished rounds without training.
 (c) both offline libraries (``--libraries``).
 
 Results go to ``out/search_quality/*.csv`` (one row per run, appended as they finish);
@@ -147,6 +149,19 @@ def cmd_train(args: argparse.Namespace) -> None:
         _append(out / "stage1_trained.csv", row)
 
 
+HISTORY_COLS = ("round", "lineage", "id", "failed", "SR", "CR", "TR", "q", "q_se", "keep_against",
+                "keep_diff", "keep_se", "keep_margin", "keep_pairs", "kept", "next_base")
+
+
+def _write_history(path: Path, lib: str, seed: int, hist: pd.DataFrame) -> None:
+    """The refined arm's versions and keep decisions, one row each; replaces this run's rows."""
+    old = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=["library", "search_seed"])
+    old = old[~((old["library"] == lib) & (old["search_seed"] == seed))]
+    new = hist[list(HISTORY_COLS)].assign(library=lib, search_seed=seed)
+    new = new[["library", "search_seed", *HISTORY_COLS]]
+    pd.concat([old, new] if len(old) else [new], ignore_index=True).to_csv(path, index=False)
+
+
 def cmd_refine(args: argparse.Namespace) -> None:
     """(b): refinement vs unrefined finalists at an equal number of trainings."""
     from evonav.llm.base import fallback_order
@@ -176,9 +191,18 @@ def cmd_refine(args: argparse.Namespace) -> None:
             tag = "" if cfg.keep_rule == "revert_z" else f"-{cfg.keep_rule}"
             ref = RefineSearch(cfg, prop, pool[: args.finalists],
                                out / "refine" / f"{lib}-s{seed}{tag}")
+            if args.history_only:
+                missing = [g for g in range(cfg.rounds)
+                           if not (ref._round_dir(g) / "round.json").exists()]
+                if missing:
+                    raise SystemExit(f"--history-only: {ref.outdir} lacks rounds {missing}; "
+                                     f"run `refine` without it first")
             rfinal, _ = ref.run()
             hist = ref.history_table()
             kept = int(hist.loc[hist["round"] > 0, "kept"].astype(bool).sum())
+            _write_history(out / f"refine_history{tag}.csv", lib, seed, hist)
+            if args.history_only:
+                continue
             flat = replace(cfg, rounds=1)
             unr = RefineSearch(flat, make_proposer({"llm": {"proposer": "offline"}}, None),
                                pool[:budget], out / "unrefined" / f"{lib}-s{seed}")
@@ -245,6 +269,8 @@ def main() -> None:
     c.add_argument("--check-seeds", type=int, nargs="+", default=[100, 101])
     c.add_argument("--keep-rule", choices=["paired_se", "revert_z"], default=None,
                    help="the lineages' keep rule (default: the preset's stage2.keep_rule)")
+    c.add_argument("--history-only", action="store_true",
+                   help="rebuild refine_history*.csv from finished rounds; train nothing")
     sub.add_parser("table")
     args = ap.parse_args()
     {"stage1": cmd_stage1, "train": cmd_train, "refine": cmd_refine,
