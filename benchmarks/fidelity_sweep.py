@@ -31,7 +31,9 @@ Everything goes through the project's training path (:func:`evonav.search.outcom
 reward x recipe x seed lands in ``<out>/outcomes/<recipe>/<digest>-s<seed>.json`` as it finishes
 (resumable: finished rows are skipped, finished trainings are reused from ``<runs>``; recipes
 differing only in seeds or evaluation share their trainings). ``table`` writes ``table.md``,
-``table.csv`` and ``outcomes.csv`` (every row, with reward names) to ``<out>``; the choice rule is
+``table.csv`` and ``meta.json`` to ``<out>`` (``<out>/<setting>`` for a setting other than
+``random``) and ``outcomes.csv`` (every row of both settings, with reward names) to ``<out>``;
+the choice rule is
 :func:`evonav.search.fidelity_choice.choose_fidelity` (cheapest fidelity with rho lower bound
 > 0 and rho >= 0.6, else the best one found, said so).
 """
@@ -321,6 +323,12 @@ def _digest(source: str) -> str:
     return source_digest(source)
 
 
+def table_dir(out: Path, setting: str) -> Path:
+    """Where a setting's table, choice and meta go: ``out`` w/ random, ``out/<setting>`` else.
+    ``outcomes.csv`` (every row of the store, both settings) stays in ``out``."""
+    return out if setting == "random" else out / setting
+
+
 def cmd_table(args: argparse.Namespace) -> None:
     params = load_params(args)
     store = _store(args)
@@ -337,6 +345,8 @@ def cmd_table(args: argparse.Namespace) -> None:
              for r, lo, hi in zip(t["d_rho"], t["d_lo"], t["d_hi"])]
     sr = info["truth_seed_rho"]
     text = [f"# Fidelity sweep: Spearman of each fidelity's q with the ground truth", "",
+            f"Setting: `{args.setting}` (every fidelity and the truth are trained and evaluated "
+            f"in it).", "",
             f"Ground truth: {info['truth']} (recipe {info['truth_recipe']}), seeds "
             f"{' and '.join(map(str, args.truth_seeds))}; truth "
             f"q = SR - CR at H = {truth_cfg(params).human_nums[0]}, mean of the seeds; measured for "
@@ -366,15 +376,16 @@ def cmd_table(args: argparse.Namespace) -> None:
             f"{'' if choice.qualifies else 'NONE QUALIFIES; '}{choice.reason}", ""]
     print("\n".join(text))
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (Path(args.md) if args.md else out / "table.md").write_text("\n".join(text))
-    table.to_csv(out / "table.csv", index=False)
+    tables = table_dir(out, args.setting)
+    tables.mkdir(parents=True, exist_ok=True)
+    (Path(args.md) if args.md else tables / "table.md").write_text("\n".join(text))
+    table.to_csv(tables / "table.csv", index=False)
     ext = extended_set()
     names_of = {_digest(s): n for n, s in ext.items()}
     rows = store.rows()
     rows["reward"] = [names_of.get(d, r) for d, r in zip(rows["digest"], rows["reward"])]
     rows.to_csv(out / "outcomes.csv", index=False)
-    (out / "meta.json").write_text(json.dumps(
+    (tables / "meta.json").write_text(json.dumps(
         {"reward_set_digest": set_digest(ext), "fidelity_set": names, "recipes": store.recipes(),
          "choice": dataclasses.asdict(choice)}, indent=1))
 

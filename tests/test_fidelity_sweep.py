@@ -262,6 +262,37 @@ def test_sweep_table_scores_and_chooses(tmp_path):
     assert info["truth_rewards"] == 8 and info["truth_seed_rho"][0] == pytest.approx(1.0)
 
 
+def test_table_per_setting_goes_to_its_own_folder(tmp_path):
+    """w/o random reads only its own recipes and writes beside, not over, the w/ random table."""
+    ext = rset.extended_set()
+    names = list(rset.FIDELITY_SET)
+    store = OutcomeStore(tmp_path / "outcomes")
+    for setting, sign in (("random", 1), ("no_random", -1)):
+        params = fs.load_params(argparse.Namespace(preset="laptop", setting=setting))
+        for fid, cfg in (("truth", fs.truth_cfg(params)),
+                         ("a2c_40k", fs.fidelity_cfg(params, fs.FIDELITIES["a2c_40k"]))):
+            for k, n in enumerate(names):
+                q = k / 20 if fid == "truth" else sign * k / 20
+                for s in cfg.train_seeds:
+                    store.put({"reward": n, "digest": source_digest(ext[n]), "recipe": recipe_key(cfg),
+                               "seed": s, "ok": True, "SR": q, "CR": 0.0, "q": q + 0.001 * s,
+                               "train_cpu_s": 20.0, "eval_cpu_s": 1.0})
+    for setting in ("random", "no_random"):
+        fs.cmd_table(argparse.Namespace(preset="laptop", setting=setting, out=str(tmp_path), md=None,
+                                        scale=1.0, episode_scale=1.0, truth_seeds=[0, 1],
+                                        bootstrap=50, seed=0))
+    assert fs.table_dir(tmp_path, "random") == tmp_path
+    for folder, rho in ((tmp_path, 1.0), (tmp_path / "no_random", -1.0)):
+        t = pd.read_csv(folder / "table.csv").set_index("fidelity")
+        assert t.loc["a2c_40k", "n"] == len(names)
+        assert t.loc["a2c_40k", "rho"] == pytest.approx(rho), folder
+        assert (folder / "meta.json").exists() and (folder / "table.md").exists()
+    assert "Setting: `no_random`" in (tmp_path / "no_random" / "table.md").read_text()
+    assert "Setting: `random`" in (tmp_path / "table.md").read_text()
+    # 2 settings x (2 truth seeds + 1 a2c_40k seed) per reward
+    assert len(pd.read_csv(tmp_path / "outcomes.csv")) == 2 * 3 * len(names), "both settings"
+
+
 @pytest.mark.slow
 def test_tiny_real_training_through_the_project_path(tmp_path):
     """One real tiny A2C training and evaluation through default_train / default_evaluate."""
